@@ -1,0 +1,32 @@
+# Two commands: `make demo` and `make test`. Each creates .venv/ if absent and installs the project.
+PYTHON ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+# Versions tested are pinned in constraints.txt; pyproject.toml holds the lower bounds.
+PIP_INSTALL := $(BIN)/pip install --quiet --disable-pip-version-check -c constraints.txt
+
+.PHONY: demo test test-all clean
+
+$(BIN)/python:
+	$(PYTHON) -m venv $(VENV)
+
+$(VENV)/.installed-base: $(BIN)/python pyproject.toml constraints.txt
+	$(PIP_INSTALL) -e .
+	touch $@
+
+$(VENV)/.installed-test: $(VENV)/.installed-base
+	$(PIP_INSTALL) -e '.[test,reference]'
+	touch $@
+
+demo: $(VENV)/.installed-base
+	$(BIN)/python -m scatter_jax.demo
+
+# The fast suite plus the slow tests CI keeps (those marked `slow and ci`).
+test: $(VENV)/.installed-test
+	$(BIN)/python -m pytest -q -m "not slow or ci"
+
+test-all: $(VENV)/.installed-test
+	$(BIN)/python -m pytest -q
+
+clean:
+	rm -rf $(VENV) out

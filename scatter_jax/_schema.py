@@ -1,0 +1,187 @@
+"""Reading a JSON document with checks: every error names the key path (`media[0].phase.g: ...`).
+
+`Section` wraps one JSON object; its getters check type, finiteness and range, fill defaults, and record
+the normalised value, so that after parsing `section.normalised` is the document with every default in.
+`finish()` rejects keys nobody asked for, with a suggestion of the near one.
+"""
+
+from __future__ import annotations
+
+import difflib
+import math
+from typing import Any
+
+
+class SceneError(ValueError):
+    """Bad scene input: the message is one line that names the key path and the problem."""
+
+
+REQUIRED = object()
+
+
+def _is_number(x):
+    return isinstance(x, (int, float)) and not isinstance(x, bool)
+
+
+def describe(value) -> str:
+    text = repr(value) if isinstance(value, str) else str(value).replace("'", '"')
+    return text if len(text) < 60 else text[:57] + "..."
+
+
+class Section:
+    def __init__(self, data: Any, path: str, dtype=None):
+        if not isinstance(data, dict):
+            raise SceneError(f"{path or 'scene'}: expected an object, got {describe(data)}")
+        self.data = data
+        self.path = path
+        self.dtype = dtype  # the precision of the arrays the scene builds from this section
+        self.normalised: dict = {}
+        self._seen: set[str] = set()
+
+    def key_path(self, key) -> str:
+        return f"{self.path}.{key}" if self.path else str(key)
+
+    def error(self, key, message) -> SceneError:
+        return SceneError(f"{self.key_path(key)}: {message}")
+
+    def raw(self, key, default=REQUIRED):
+        self._seen.add(key)
+        if key not in self.data:
+            if default is REQUIRED:
+                raise self.error(key, "is required")
+            return default
+        return self.data[key]
+
+    def number(self, key, default=REQUIRED, lo=None, hi=None, lo_open=False, hi_open=False,
+               integer=False, allow_inf=False):
+        value = self.raw(key, default)
+        value = self._check_number(key, value, lo, hi, lo_open, hi_open, integer, allow_inf)
+        self.normalised[key] = None if (allow_inf and math.isinf(value)) else value
+        return value
+
+    def _check_number(self, key, value, lo, hi, lo_open, hi_open, integer, allow_inf):
+        if allow_inf and value is None:
+            return math.inf
+        if integer:
+            if not isinstance(value, int) or isinstance(value, bool):
+                if _is_number(value) and float(value).is_integer():
+                    value = int(value)
+                else:
+                    raise self.error(key, f"expected an integer, got {describe(value)}")
+        elif not _is_number(value):
+            raise self.error(key, f"expected a number, got {describe(value)}")
+        if not math.isfinite(value):
+            raise self.error(key, f"{value} is not finite")
+        bad_lo = lo is not None and (value <= lo if lo_open else value < lo)
+        bad_hi = hi is not None and (value >= hi if hi_open else value > hi)
+        if bad_lo or bad_hi:
+            left = "(" if lo_open else "["
+            right = ")" if hi_open else "]"
+            lo_text = "-inf" if lo is None else f"{lo:g}"
+            hi_text = "inf" if hi is None else f"{hi:g}"
+            raise self.error(key, f"{describe(value)} is outside {left}{lo_text}, {hi_text}{right}")
+        return value
+
+    def vector3(self, key, default=REQUIRED, nonzero=False):
+        value = self.raw(key, default)
+        if not (isinstance(value, list) and len(value) == 3):
+            raise self.error(key, f"expected a list of 3 numbers, got {describe(value)}")
+        for i, x in enumerate(value):
+            if not _is_number(x):
+                raise self.error(key, f"element {i} is {describe(x)}, expected a number")
+            if not math.isfinite(x):
+                raise self.error(key, f"element {i} is {x}, not finite")
+        if nonzero and all(x == 0 for x in value):
+            raise self.error(key, "must not be the zero vector")
+        value = [float(x) for x in value]
+        self.normalised[key] = value
+        return value
+
+    def colour(self, key, default=REQUIRED, lo=0.0, hi=None):
+        """A number (grey) or [r, g, b]; returns a list of 3 floats."""
+        value = self.raw(key, default)
+        values = [value] * 3 if _is_number(value) else value
+        if not (isinstance(values, list) and len(values) == 3):
+            raise self.error(key, f"expected a number or a list [r, g, b], got {describe(value)}")
+        out = []
+        for i, x in enumerate(values):
+            where = key if _is_number(value) else f"{key}[{i}]"
+            out.append(float(self._check_number(where, x, lo, hi, False, False, False, False)))
+        self.normalised[key] = value if _is_number(value) else out
+        return out
+
+    def choice(self, key, choices, default=REQUIRED):
+        value = self.raw(key, default)
+        if not isinstance(value, str):
+            raise self.error(key, f"expected one of {', '.join(map(repr, choices))}, got {describe(value)}")
+        if value not in choices:
+            near = difflib.get_close_matches(value, choices, n=1)
+            hint = f" (did you mean {near[0]!r}?)" if near else ""
+            raise self.error(key, f"{value!r} is not one of {', '.join(map(repr, choices))}{hint}")
+        self.normalised[key] = value
+        return value
+
+    def section(self, key, default=REQUIRED, nullable=False) -> "Section | None":
+        value = self.raw(key, default)
+        if value is None and nullable:
+            self.normalised[key] = None
+            return None
+        sub = Section(value, self.key_path(key), self.dtype)
+        self.normalised[key] = sub.normalised
+        return sub
+
+    def items(self, key, default=REQUIRED, min_length=0) -> list["Section"]:
+        value = self.raw(key, default)
+        if not isinstance(value, list):
+            raise self.error(key, f"expected a list, got {describe(value)}")
+        if len(value) < min_length:
+            raise self.error(key, f"needs at least {min_length} entr{'y' if min_length == 1 else 'ies'}")
+        subs = [Section(v, f"{self.key_path(key)}[{i}]", self.dtype) for i, v in enumerate(value)]
+        self.normalised[key] = [s.normalised for s in subs]
+        return subs
+
+    def finish(self):
+        for key in self.data:
+            if key not in self._seen:
+                near = difflib.get_close_matches(str(key), sorted(self._seen), n=1)
+                hint = f" (did you mean {near[0]!r}?)" if near else ""
+                raise self.error(key, f"unknown key{hint}")
+
+
+def split_key_path(path: str) -> list:
+    """`media[0].phase.g` → ['media', 0, 'phase', 'g']."""
+    parts: list = []
+    for token in path.split("."):
+        if not token:
+            raise SceneError(f"{path}: malformed key path")
+        name, _, rest = token.partition("[")
+        if name:
+            parts.append(name)
+        while rest:
+            index, _, rest = rest.partition("]")
+            if not index.isdigit():
+                raise SceneError(f"{path}: malformed index [{index}]")
+            parts.append(int(index))
+            rest = rest[1:] if rest.startswith("[") else rest
+            if rest and not rest.startswith("["):
+                raise SceneError(f"{path}: malformed key path")
+    return parts
+
+
+def set_key_path(document: dict, path: str, value) -> None:
+    """Set `document[path] = value` for a key path; the last key may be new, the ones before must exist."""
+    parts = split_key_path(path)
+    node = document
+    for i, part in enumerate(parts[:-1]):
+        where = path if i == len(parts) - 2 else ".".join(map(str, parts[: i + 1]))
+        try:
+            node = node[part]
+        except (KeyError, IndexError, TypeError):
+            raise SceneError(f"{where}: no such key in the scene") from None
+    last = parts[-1]
+    if isinstance(last, int):
+        if not isinstance(node, list) or last >= len(node):
+            raise SceneError(f"{path}: no such index in the scene")
+    elif not isinstance(node, dict):
+        raise SceneError(f"{path}: parent is not an object")
+    node[last] = value

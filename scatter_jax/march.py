@@ -1,0 +1,142 @@
+r"""The ray-marcher for single scattering (the paper's Eq. 3–4, 7 and Algorithm 4.1).
+
+Along a view ray $\mathbf x(t) = \mathbf o + t\mathbf d$ the radiance is
+$L = \int T(t)\,S(t)\,dt + T(t_{end}) L_{background}$ with the source
+$S = \sum_{lights} E_l\,T_l(\mathbf x)\sum_{c} \beta_c\rho_c(\mathbf x)\,p_c(\mathbf d\cdot\mathbf l)$ and
+$T(t) = \exp(-\int_0^t \sigma_t)$ (the paper's Eq. 3, with its garbled inner bounds read as camera → x').
+
+Each medium's interval on the ray (clipped to the near plane, the far plane and the ground) is split into
+`samples` segments of its own, so a 100 m fog box inside a 2000 km atmosphere path is sampled as finely as the
+sky; the segments of all media are merged into one sorted partition of the ray. Within a segment, source and
+extinction are taken constant at one point (its centre, or a jittered point) and integrated exactly:
+$\int_0^{\Delta} T_0 e^{-\sigma_t s} S\,ds = T_0\,S\,(1 - e^{-\sigma_t\Delta})/\sigma_t$.
+A `lax.scan` runs over the segments with (transmittance, radiance) as its carry.
+"""
+
+from __future__ import annotations
+
+import math
+
+import jax
+import jax.numpy as jnp
+
+# Media unbounded along a ray (height fog, plane-parallel atmosphere at the horizon) end this far from the
+# camera unless `camera.far` says otherwise; beyond it a near-ground path's optical depth exceeds 10.
+MAX_RAY_LENGTH_M = 2.0e6
+
+
+def _phi(y):
+    """(1 − e^{−y})/y, stable at y → 0 (series) and with finite gradients on both branches."""
+    small = y < 1e-4
+    y_safe = jnp.where(small, 1.0, y)
+    return jnp.where(small, 1.0 - 0.5 * y + y * y / 6.0, -jnp.expm1(-y_safe) / y_safe)
+
+
+def light_transmittance(media, position, to_light):
+    """T (c,) from `position` toward a directional light through every medium; 0 in the planet's shadow."""
+    optical_depth = 0.0
+    blocked = jnp.asarray(False)
+    for medium in media:
+        for (beta, absorption, _), column in zip(medium.components(), medium.columns_toward(position, to_light)):
+            optical_depth = optical_depth + (beta + absorption) * column
+        blocked = blocked | medium.blocks_light(position, to_light)
+    return jnp.where(blocked, 0.0, jnp.exp(-optical_depth))
+
+
+def _segment_boundaries(media, origin, direction, t_near, t_end, samples):
+    """Sorted boundaries of all media's segments: (K·(samples + 1),)."""
+    fractions = jnp.linspace(0.0, 1.0, samples + 1, dtype=origin.dtype)
+    pieces = []
+    for medium in media:
+        t0, t1 = medium.view_interval(origin, direction)
+        t0 = jnp.maximum(t0, t_near)
+        t1 = jnp.minimum(t1, t_end)
+        t1 = jnp.where(t1 > t0, t1, t0)  # an empty interval collapses to zero-length segments
+        t0 = jnp.where(jnp.isfinite(t0), t0, t_near)
+        t1 = jnp.where(jnp.isfinite(t1), t1, t0)
+        if medium.sample_spacing == "dense_low":
+            # Crowd samples quadratically toward the lower (denser) end of the interval.
+            descending = medium.altitude(origin + t1 * direction) < medium.altitude(origin + t0 * direction)
+            warped = jnp.where(descending, 1.0 - (1.0 - fractions) ** 2, fractions ** 2)
+        else:
+            warped = fractions
+        pieces.append(t0 + (t1 - t0) * warped)
+    if len(pieces) == 1:
+        return pieces[0]
+    return jnp.sort(jnp.concatenate(pieces))
+
+
+def march_ray(media, lights, origin, direction, t_near, t_far, jitter, samples):
+    """Single-scattered radiance along one ray.
+
+    **Arguments:** `media`, `lights`: tuples of prepared media and lights; `origin`, `direction` (3,), unit
+    direction; `t_near`, `t_far`: the marched range (m); `jitter`: where in each segment the source is
+    evaluated, in [0, 1) (0.5 = the centre); `samples`: segments per medium (static).
+
+    **Returns:** `(radiance (c,), transmittance (c,), depth)`: radiance (the input irradiance's units per sr),
+    the view transmittance to the end of the ray, and the distance to the ground (inf where none is hit).
+    """
+    t_ground = jnp.asarray(jnp.inf, origin.dtype)
+    for medium in media:
+        t_ground = jnp.minimum(t_ground, medium.ground_distance(origin, direction))
+    t_end = jnp.minimum(jnp.minimum(t_far, t_ground), t_near + MAX_RAY_LENGTH_M)
+    boundaries = _segment_boundaries(media, origin, direction, t_near, t_end, samples)
+
+    # The phase of each (light, medium component) is constant along the ray for directional lights.
+    weights = []
+    for light in lights:
+        cos_theta = jnp.dot(direction, light.to_light)
+        per_light = []
+        for medium in media:
+            per_light.append(tuple(None if phase is None else beta * phase(cos_theta)
+                                   for beta, _, phase in medium.components()))
+        weights.append(per_light)
+
+    channels = lights[0].irradiance.shape[0] if lights else media[0].components()[0][0].shape[0]
+    dtype = origin.dtype
+
+    def step(carry, segment):
+        transmittance, radiance = carry
+        t_a, t_b = segment
+        length = t_b - t_a
+        position = origin + (t_a + jitter * length) * direction
+        extinction = jnp.zeros((channels,), dtype)
+        densities = []
+        for medium in media:
+            rho = medium.densities(position)
+            densities.append(rho)
+            for (beta, absorption, _), density in zip(medium.components(), rho):
+                extinction = extinction + (beta + absorption) * density
+        source = jnp.zeros((channels,), dtype)
+        for light, per_light in zip(lights, weights):
+            scattered = jnp.zeros((channels,), dtype)
+            for rho, component_weights in zip(densities, per_light):
+                for density, weight in zip(rho, component_weights):
+                    if weight is not None:
+                        scattered = scattered + weight * density
+            source = source + light.irradiance * light_transmittance(media, position, light.to_light) * scattered
+        optical_depth = extinction * length
+        radiance = radiance + transmittance * source * length * _phi(optical_depth)
+        transmittance = transmittance * jnp.exp(-optical_depth)
+        return (transmittance, radiance), None
+
+    init = (jnp.ones((channels,), dtype), jnp.zeros((channels,), dtype))
+    (transmittance, radiance), _ = jax.lax.scan(step, init, (boundaries[:-1], boundaries[1:]))
+
+    hits_ground = jnp.isfinite(t_ground) & (t_ground <= t_far)
+    background = jnp.zeros((channels,), dtype)
+    for medium in media:
+        if hasattr(medium, "ground_albedo"):
+            point = origin + jnp.where(hits_ground, t_ground, 0.0) * direction
+            normal = medium.ground_normal(point)
+            irradiance = jnp.zeros((channels,), dtype)
+            for light in lights:
+                cosine = jnp.maximum(jnp.dot(normal, light.to_light), 0.0)
+                irradiance = irradiance + light.irradiance * cosine * light_transmittance(media, point, light.to_light)
+            background = background + jnp.where(hits_ground, medium.ground_albedo / math.pi * irradiance, 0.0)
+    escapes = ~jnp.isfinite(t_ground) & ~jnp.isfinite(t_far)
+    for light in lights:
+        background = background + jnp.where(escapes, light.disk_radiance(direction), 0.0)
+    radiance = radiance + transmittance * background
+    depth = jnp.where(hits_ground, t_ground, jnp.inf)
+    return radiance, transmittance, depth

@@ -1,0 +1,76 @@
+r"""Phase functions: the angular distribution of scattered light.
+
+Convention (as in Mitsuba 3, pbrt and Hillaire 2020): $\cos\theta$ is the cosine of the angle between the
+light's propagation direction and the scattered direction. For a view ray with unit direction $\mathbf d$
+(camera → scene) lit by a light in unit direction $\mathbf l$ (point → light),
+$\cos\theta = \mathbf d\cdot\mathbf l$: looking toward the sun is $\cos\theta = 1$, forward scattering.
+**g > 0 scatters forward.** The paper (Guo et al., after Eq. 6) says that negative g scatters forward; its θ is
+measured from the opposite direction. A paper value g_paper therefore maps to g = −g_paper here.
+
+Every phase function is normalised: $\int_{4\pi} p(\cos\theta)\,d\omega = 1$, units sr⁻¹.
+"""
+
+from __future__ import annotations
+
+import math
+
+import equinox as eqx
+import jax.numpy as jnp
+from jaxtyping import Array, Float
+
+_INV_4PI = 1.0 / (4.0 * math.pi)
+
+# The paper's range for the "improved" (Cornette–Shanks) phase, and the standard one for HG.
+HG_G_RANGE = (-0.999, 0.999)
+CORNETTE_SHANKS_G_RANGE = (-0.75, 0.99)
+
+
+class Phase(eqx.Module):
+    """A normalised phase function of $\\cos\\theta$; subclasses implement `__call__`."""
+
+    def __call__(self, cos_theta: Float[Array, "..."]) -> Float[Array, "..."]:
+        raise NotImplementedError
+
+
+class IsotropicPhase(Phase):
+    """$p = 1/(4\\pi)$."""
+
+    def __call__(self, cos_theta):
+        return jnp.full_like(cos_theta, _INV_4PI)
+
+
+class RayleighPhase(Phase):
+    """The paper's Eq. (2): $p = \\frac{3}{16\\pi}(1 + \\cos^2\\theta)$ (no parameter)."""
+
+    def __call__(self, cos_theta):
+        return (3.0 / (16.0 * math.pi)) * (1.0 + cos_theta * cos_theta)
+
+
+class HenyeyGreensteinPhase(Phase):
+    """Standard, normalised Henyey–Greenstein (1941):
+    $p = \\frac{1 - g^2}{4\\pi\\,(1 + g^2 - 2g\\cos\\theta)^{3/2}}$, g in [−0.999, 0.999].
+
+    (The paper's Eq. 5 is neither normalised nor this function; we keep the standard one.)
+    """
+
+    g: Float[Array, ""]
+
+    def __call__(self, cos_theta):
+        g = self.g
+        denom = 1.0 + g * g - 2.0 * g * cos_theta
+        return _INV_4PI * (1.0 - g * g) / (denom * jnp.sqrt(denom))
+
+
+class CornetteShanksPhase(Phase):
+    """The paper's "improved Henyey–Greenstein" phase, Eq. (6), after Cornette & Shanks (1992):
+    $p = \\frac{3(1 - g^2)}{8\\pi(2 + g^2)}\\,\\frac{1 + \\cos^2\\theta}{(1 + g^2 - 2g\\cos\\theta)^{3/2}}$,
+    g in [−0.75, 0.99] (the paper's range). At g = 0 it is the Rayleigh phase.
+    """
+
+    g: Float[Array, ""]
+
+    def __call__(self, cos_theta):
+        g = self.g
+        denom = 1.0 + g * g - 2.0 * g * cos_theta
+        norm = 3.0 * (1.0 - g * g) / (8.0 * math.pi * (2.0 + g * g))
+        return norm * (1.0 + cos_theta * cos_theta) / (denom * jnp.sqrt(denom))

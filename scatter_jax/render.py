@@ -1,0 +1,91 @@
+"""One render: camera rays → per-ray march → sub-pixel average → (spectral → sRGB) → image layers.
+
+`render` is jitted with `equinox.filter_jit`: the scene's arrays are traced and everything else (camera size
+and kind, which media and lights, render options) is static. A fit that changes β, g or ρ reuses the compiled
+render; `trace_count()` counts compilations, for tests. Memory is bounded by marching the rays in chunks of
+`render.chunk_rays` (`lax.map` with a batch size: each chunk is vmapped, chunks run one after another).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+
+from .march import march_ray
+from .scene import Scene, with_render_options
+
+_traces = 0
+
+# Ordered dither (Bayer 1973), 4×4: thresholds (k + 0.5)/16.
+_BAYER_4 = ((0, 8, 2, 10), (12, 4, 14, 6), (3, 11, 1, 9), (15, 7, 13, 5))
+
+
+def trace_count() -> int:
+    """How many times the render has been traced (compiled) in this process."""
+    return _traces
+
+
+def _jitter_offsets(options, height, width, dtype):
+    """Where in each segment a pixel evaluates its source: 0.5 (centre) or a per-pixel offset in [0, 1).
+
+    The paper's jitter (sec. III.D) shifts a pixel's sample positions by less than one step; it turns the
+    banding of few samples into noise. The same offset serves all of a pixel's sub-pixel rays.
+    """
+    if options.jitter == "none":
+        return jnp.full((height, width), 0.5, dtype)
+    if options.jitter == "white":
+        return jax.random.uniform(jax.random.key(options.seed), (height, width), dtype)
+    bayer = (jnp.asarray(_BAYER_4, dtype) + 0.5) / 16.0
+    return jnp.tile(bayer, (height // 4 + 1, width // 4 + 1))[:height, :width]
+
+
+@eqx.filter_jit
+def _render_layers(scene: Scene):
+    global _traces
+    _traces += 1
+    options = scene.options
+    camera = scene.camera
+    media = tuple(medium.prepare() for medium in scene.media)
+    directions, near, far, valid = camera.rays(options.supersample)
+    height, width, subsamples = near.shape
+    jitter = jnp.broadcast_to(_jitter_offsets(options, height, width, near.dtype)[..., None], near.shape)
+
+    def one_ray(ray):
+        direction, t_near, t_far, offset = ray
+        return march_ray(media, scene.lights, camera.position, direction, t_near, t_far, offset,
+                         options.samples)
+
+    rays = (directions.reshape(-1, 3), near.reshape(-1), far.reshape(-1), jitter.reshape(-1))
+    radiance, transmittance, depth = jax.lax.map(one_ray, rays, batch_size=options.chunk_rays)
+    valid = valid.reshape(-1)
+    radiance = jnp.where(valid[:, None], radiance, 0.0)
+    transmittance = jnp.where(valid[:, None], transmittance, 0.0)
+    depth = jnp.where(valid, depth, jnp.inf)
+
+    channels = radiance.shape[-1]
+    radiance = radiance.reshape(height, width, subsamples, channels).mean(axis=2)
+    transmittance = transmittance.reshape(height, width, subsamples, channels).mean(axis=(2, 3))
+    depth = depth.reshape(height, width, subsamples).min(axis=2)
+    if scene.channels_to_rgb is not None:
+        radiance = radiance @ scene.channels_to_rgb
+    return {"radiance": radiance, "transmittance": transmittance, "depth": depth}
+
+
+def render_layers(scene: Scene, **render_options) -> dict:
+    """`{"radiance": (H, W, 3), "transmittance": (H, W), "depth": (H, W)}` for a scene.
+
+    Radiance is linear (no exposure or tone-map), in the lights' irradiance units per steradian.
+    Transmittance is the view ray's, averaged over channels (0 where the ray hits nothing visible through a
+    fisheye's border). Depth is the distance (m) to the ground, inf where the ray leaves the scene.
+    Keyword arguments override `render.*` keys (`samples=256`, `supersample=2`, ...).
+    """
+    scene = with_render_options(scene, **render_options)
+    return _render_layers(dataclasses.replace(scene, document=None))
+
+
+def render(scene: Scene, **render_options) -> jax.Array:
+    """Linear radiance (H, W, 3) of a scene; keyword arguments override `render.*` keys."""
+    return render_layers(scene, **render_options)["radiance"]
