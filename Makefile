@@ -9,6 +9,7 @@ PIP_INSTALL := $(BIN)/pip install --quiet --disable-pip-version-check -c constra
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
+	$(BIN)/pip install --quiet --disable-pip-version-check --upgrade pip
 
 $(VENV)/.installed-base: $(BIN)/python pyproject.toml constraints.txt
 	$(PIP_INSTALL) -e .
@@ -19,7 +20,8 @@ $(VENV)/.installed-test: $(VENV)/.installed-base
 	touch $@
 
 demo: $(VENV)/.installed-base
-	$(BIN)/python -m scatter_jax.demo
+	@mkdir -p out
+	$(BIN)/scatter-render data/scenes/default.json -o out/demo.exr --png out/demo.png
 
 # The fast suite plus the slow tests CI keeps (those marked `slow and ci`).
 test: $(VENV)/.installed-test

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import difflib
 import math
+import re
 from typing import Any
 
 
@@ -148,24 +149,28 @@ class Section:
                 raise self.error(key, f"unknown key{hint}")
 
 
+_TOKEN = re.compile(r"^([A-Za-z_][A-Za-z0-9_]*)?((?:\[\d+\])*)$")
+
+
 def split_key_path(path: str) -> list:
     """`media[0].phase.g` → ['media', 0, 'phase', 'g']."""
     parts: list = []
     for token in path.split("."):
-        if not token:
+        match = _TOKEN.match(token)
+        if not token or not match or not (match.group(1) or match.group(2)):
             raise SceneError(f"{path}: malformed key path")
-        name, _, rest = token.partition("[")
-        if name:
-            parts.append(name)
-        while rest:
-            index, _, rest = rest.partition("]")
-            if not index.isdigit():
-                raise SceneError(f"{path}: malformed index [{index}]")
-            parts.append(int(index))
-            rest = rest[1:] if rest.startswith("[") else rest
-            if rest and not rest.startswith("["):
-                raise SceneError(f"{path}: malformed key path")
+        if match.group(1):
+            parts.append(match.group(1))
+        parts.extend(int(i) for i in re.findall(r"\[(\d+)\]", match.group(2)))
     return parts
+
+
+def join_key_path(parts) -> str:
+    """['media', 0, 'phase'] → `media[0].phase`."""
+    text = ""
+    for part in parts:
+        text += f"[{part}]" if isinstance(part, int) else (f".{part}" if text else part)
+    return text
 
 
 def set_key_path(document: dict, path: str, value) -> None:
@@ -173,7 +178,7 @@ def set_key_path(document: dict, path: str, value) -> None:
     parts = split_key_path(path)
     node = document
     for i, part in enumerate(parts[:-1]):
-        where = path if i == len(parts) - 2 else ".".join(map(str, parts[: i + 1]))
+        where = join_key_path(parts[: i + 1])
         try:
             node = node[part]
         except (KeyError, IndexError, TypeError):

@@ -1,0 +1,119 @@
+"""`scatter-render`: render a scene file to EXR (and a PNG preview). A thin shell over the Python API.
+
+Bad input — a missing or malformed scene file, an unknown key, a value out of range, a bad `--set` — prints one
+line on stderr naming the file or key and exits with status 2, with no traceback and no output file written.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+
+from ._schema import SceneError, set_key_path
+from .scene import parse_scene, read_scene_document
+
+EXIT_BAD_INPUT = 2
+
+
+class _ArgumentParser(argparse.ArgumentParser):
+    def error(self, message):  # argparse's own errors, as one line with status 2
+        raise SceneError(f"{self.prog}: {message}")
+
+
+def _parser():
+    p = _ArgumentParser(prog="scatter-render", description="Render a scatter_jax scene file.")
+    p.add_argument("scene", help="scene file (JSON)")
+    p.add_argument("-o", "--output", help="output EXR (R, G, B radiance; A view transmittance; Z depth in m)")
+    p.add_argument("--png", help="also write a tone-mapped sRGB preview here")
+    p.add_argument("--exposure", type=float, help="preview exposure (default: automatic, key 0.18)")
+    p.add_argument("--samples", type=int, help="override render.samples")
+    p.add_argument("--scattering", help="override render.scattering")
+    p.add_argument("--supersample", type=int, help="override render.supersample")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="set a scene key, e.g. --set media[0].phase.g=0.7 (VALUE is JSON); repeatable")
+    p.add_argument("--float64", action="store_true", help="render in float64")
+    p.add_argument("--check", action="store_true",
+                   help="validate the scene and print it with every default filled in; render nothing")
+    return p
+
+
+def _apply_overrides(document, args):
+    for item in args.set:
+        key, sep, text = item.partition("=")
+        if not sep or not key:
+            raise SceneError(f"--set {item}: expected KEY=VALUE")
+        try:
+            value = json.loads(text)
+        except json.JSONDecodeError:
+            raise SceneError(f"--set {key}: {text!r} is not valid JSON (quote strings: '\"hg\"')") from None
+        set_key_path(document, key, value)
+    render = document.setdefault("render", {})
+    if not isinstance(render, dict):
+        raise SceneError("render: expected an object")
+    for key in ("samples", "scattering", "supersample"):
+        value = getattr(args, key)
+        if value is not None:
+            render[key] = value
+
+
+def run(argv=None) -> int:
+    args = _parser().parse_args(argv)
+    if not args.check and not args.output:
+        raise SceneError("scatter-render: -o/--output is required (or use --check)")
+    for path, suffix in ((args.output, ".exr"), (args.png, ".png")):
+        if path and not path.lower().endswith(suffix):
+            raise SceneError(f"{path}: expected a {suffix} file name")
+    document = read_scene_document(args.scene)
+    _apply_overrides(document, args)
+    import jax
+    import jax.numpy as jnp
+
+    if args.float64:
+        jax.config.update("jax_enable_x64", True)
+    try:
+        scene = parse_scene(document, jnp.float64 if args.float64 else jnp.float32)
+    except SceneError as e:
+        raise SceneError(f"{args.scene}: {e}") from None
+    if args.check:
+        print(json.dumps(scene.document, indent=2))
+        return 0
+
+    from . import __version__
+    from . import io
+    from .render import render_layers
+
+    start = time.perf_counter()
+    layers = render_layers(scene)
+    layers = {k: jax.block_until_ready(v) for k, v in layers.items()}
+    seconds = time.perf_counter() - start
+    header = {"scatter_jax_version": __version__, "scene_sha256": scene.sha256,
+              "scene_file": str(args.scene), "radiance_units": "W m^-2 sr^-1 per channel (linear)",
+              "transmittance": "view-ray transmittance, mean over channels (channel A)",
+              "depth_units": "m (channel Z; inf where the ray leaves the scene)"}
+    io.write_exr(args.output, layers["radiance"], layers["transmittance"], layers["depth"], header)
+    written = [args.output]
+    if args.png:
+        io.write_png(args.png, layers["radiance"], args.exposure)
+        written.append(args.png)
+    height, width = scene.camera.height, scene.camera.width
+    print(f"wrote {', '.join(written)} ({width}x{height}, {scene.options.samples} samples) "
+          f"in {seconds:.2f} s including compilation")
+    return 0
+
+
+def main(argv=None) -> None:
+    try:
+        code = run(argv)
+    except SceneError as e:
+        print(f"error: {e}", file=sys.stderr)
+        code = EXIT_BAD_INPUT
+    except (ValueError, OSError) as e:  # image writing, file system
+        print(f"error: {e}".splitlines()[0], file=sys.stderr)
+        code = EXIT_BAD_INPUT
+    sys.exit(code)
+
+
+if __name__ == "__main__":
+    main()

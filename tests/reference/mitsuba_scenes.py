@@ -1,0 +1,189 @@
+"""Mitsuba 3 versions of scatter_jax's box-fog scenes, for the reference comparisons.
+
+A scatter_jax scene document (one `box_fog` medium, `directional` lights, a pinhole camera, black background)
+becomes a Mitsuba scene dict for `mi.load_dict` in the `scalar_rgb` variant:
+
+- integrator `volpath` with `max_depth=2`: camera → one scattering event → light, i.e. single scattering
+  in Mitsuba's depth counting (depth 1 is the directly visible emitters, of which there are none here);
+- sensor `perspective` (`fov_axis="y"`, the same look-at frame, `near_clip` = the camera's `near`, box
+  pixel filter), inside the medium when the camera is inside the box;
+- the box as a `cube` (the unit cube [−1, 1]³ scaled and translated) with a `null` BSDF and a `homogeneous`
+  interior: `sigma_t` = (β + absorption)·ρ, `albedo` = β/(β + absorption), per RGB channel;
+- each light as a `directional` emitter with `direction` = −to_light and the same `irradiance`.
+
+Phases: `hg` and `isotropic` map to Mitsuba's plugins of the same name, `rayleigh` to `rayleigh`, and
+`cornette_shanks` to a `tabphase` table. Mitsuba's `tabphase` takes its values on a uniform grid of cos θ from
+−1 to 1 in the *physics* convention (cos θ = 1 is forward scattering, the convention of scatter_jax's phase
+functions), linearly interpolated and normalised by Mitsuba; `tabphase_values` writes such a table.
+
+Mitsuba is imported only inside the functions, so this module imports without it.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+
+import numpy as np
+
+# Points of a tabphase table: linear interpolation of a g = 0.7 Cornette–Shanks lobe on this grid is
+# accurate to ~1e-5 relative (the lobe's width in cos θ is ~(1 − g)²/g ≈ 0.13).
+TABPHASE_POINTS = 4001
+
+
+def cornette_shanks(mu, g):
+    """3(1 − g²)/(8π(2 + g²)) · (1 + μ²)/(1 + g² − 2gμ)^1.5 (sr⁻¹), μ = cos θ, g > 0 forward."""
+    mu = np.asarray(mu, float)
+    return (3.0 * (1.0 - g * g) / (8.0 * math.pi * (2.0 + g * g))
+            * (1.0 + mu * mu) / (1.0 + g * g - 2.0 * g * mu) ** 1.5)
+
+
+def henyey_greenstein(mu, g):
+    """(1 − g²)/(4π(1 + g² − 2gμ)^1.5) (sr⁻¹), μ = cos θ, g > 0 forward."""
+    mu = np.asarray(mu, float)
+    return (1.0 - g * g) / (4.0 * math.pi * (1.0 + g * g - 2.0 * g * mu) ** 1.5)
+
+
+def rayleigh(mu):
+    mu = np.asarray(mu, float)
+    return 3.0 / (16.0 * math.pi) * (1.0 + mu * mu)
+
+
+def tabphase_values(phase, points=TABPHASE_POINTS, reverse=False):
+    """A `tabphase` `values` string: phase(μ) on μ = linspace(−1, 1, points) (`reverse`: μ from 1 to −1,
+    the wrong orientation, for the convention check)."""
+    mu = np.linspace(-1.0, 1.0, points)
+    if reverse:
+        mu = mu[::-1]
+    return ",".join(f"{v:.9g}" for v in phase(mu))
+
+
+def phase_dict(phase_doc, tabulate=False, reverse=False):
+    """Mitsuba phase dict for a scatter_jax `phase` section. `tabulate`: a `tabphase` even for hg and
+    rayleigh (to check the table's convention against Mitsuba's own plugins)."""
+    phase_doc = phase_doc or {"kind": "isotropic"}
+    kind = phase_doc.get("kind", "isotropic")
+    g = float(phase_doc.get("g", 0.0))
+    if kind == "cornette_shanks" or tabulate:
+        function = {"cornette_shanks": lambda mu: cornette_shanks(mu, g),
+                    "hg": lambda mu: henyey_greenstein(mu, g),
+                    "rayleigh": rayleigh,
+                    "isotropic": lambda mu: np.full_like(mu, 1.0 / (4.0 * math.pi))}[kind]
+        return {"type": "tabphase", "values": tabphase_values(function, reverse=reverse)}
+    if kind == "hg":
+        return {"type": "hg", "g": g}
+    if kind in ("rayleigh", "isotropic"):
+        return {"type": kind}
+    raise ValueError(f"phase kind {kind!r}")
+
+
+def _rgb(value):
+    values = np.broadcast_to(np.asarray(value, float), (3,))
+    return [float(v) for v in values]
+
+
+def camera_inside(doc):
+    camera, box = doc["camera"], doc["media"][0]
+    return all(lo < p < hi for p, lo, hi in zip(camera["position"], box["min"], box["max"]))
+
+
+def mitsuba_scene_dict(doc, max_depth=2, spp=1024, tabulate=False, reverse_table=False):
+    """The Mitsuba scene dict of a scatter_jax box-fog scene document (see the module docstring)."""
+    import mitsuba as mi
+
+    (medium,) = doc["media"]
+    if medium["kind"] != "box_fog":
+        raise ValueError("only box_fog scenes have a Mitsuba counterpart here")
+    camera = doc["camera"]
+    if camera.get("kind", "pinhole") != "pinhole":
+        raise ValueError("only pinhole cameras")
+    rho = float(medium.get("rho", 1.0))
+    beta = np.asarray(_rgb(medium["beta"]))
+    absorption = np.asarray(_rgb(medium.get("absorption", 0.0)))
+    sigma_t = (beta + absorption) * rho
+    albedo = beta / (beta + absorption)
+    lo = np.asarray(medium["min"], float)
+    hi = np.asarray(medium["max"], float)
+    centre, half = 0.5 * (lo + hi), 0.5 * (hi - lo)
+    transform = mi.ScalarTransform4f()
+
+    fog = {"type": "homogeneous", "id": "fog",
+           "albedo": {"type": "rgb", "value": [float(a) for a in albedo]},
+           "sigma_t": {"type": "rgb", "value": [float(s) for s in sigma_t]},
+           "scale": 1.0,
+           "phase": phase_dict(medium.get("phase"), tabulate=tabulate, reverse=reverse_table)}
+    sensor = {"type": "perspective", "fov": float(camera["fov_y_deg"]), "fov_axis": "y",
+              "near_clip": float(camera.get("near", 0.1)), "far_clip": float(camera.get("far", 1e6)),
+              "to_world": transform.look_at(origin=_rgb(camera["position"]), target=_rgb(camera["look_at"]),
+                                            up=_rgb(camera.get("up", [0, 0, 1]))),
+              "film": {"type": "hdrfilm", "width": int(camera["width"]), "height": int(camera["height"]),
+                       "rfilter": {"type": "box"}, "pixel_format": "rgb"},
+              "sampler": {"type": "independent", "sample_count": int(spp)}}
+    if camera_inside(doc):
+        sensor["medium"] = {"type": "ref", "id": "fog"}
+    scene = {"type": "scene",
+             "integrator": {"type": "volpath", "max_depth": int(max_depth)},
+             "fog": fog,
+             "sensor": sensor,
+             "box": {"type": "cube",
+                     "to_world": transform.translate(_rgb(centre)) @ transform.scale(_rgb(half)),
+                     "bsdf": {"type": "null"},
+                     "interior": {"type": "ref", "id": "fog"}}}
+    for i, light in enumerate(doc["lights"]):
+        if light["kind"] != "directional" or "angular_radius_deg" in light:
+            raise ValueError("only directional lights without a visible disk")
+        to_light = np.asarray(light["to_light"], float)
+        to_light = to_light / np.linalg.norm(to_light)
+        scene[f"light_{i}"] = {"type": "directional", "direction": [float(-c) for c in to_light],
+                               "irradiance": {"type": "rgb", "value": _rgb(light["irradiance"])}}
+    return scene
+
+
+def render_mitsuba(doc, spp, seeds=(0, 1), **scene_options):
+    """Mitsuba's image of `doc` (H, W, 3), the mean of renders with `spp // len(seeds)` samples per pixel
+    each, and its relative noise: the expected relative RMSE of that mean about its expectation, estimated
+    from the spread of the renders (for two, ‖a − b‖/2 relative to the mean image)."""
+    import mitsuba as mi
+
+    mi.set_variant("scalar_rgb")
+    scene = mi.load_dict(mitsuba_scene_dict(doc, spp=spp, **scene_options))
+    each = max(1, spp // len(seeds))
+    images = np.stack([np.asarray(mi.render(scene, seed=seed, spp=each), float) for seed in seeds])
+    mean = images.mean(axis=0)
+    n = len(images)
+    # Var(mean) = Var(one)/n; the sample variance over the n renders estimates Var(one).
+    variance = images.var(axis=0, ddof=1).mean() if n > 1 else np.nan
+    noise = math.sqrt(variance / n) / math.sqrt(np.mean(mean ** 2))
+    return mean, noise
+
+
+def relative_rmse(a, b):
+    """sqrt(mean((a − b)²)) / sqrt(mean(b²)) over all pixels and channels."""
+    a = np.asarray(a, float)
+    b = np.asarray(b, float)
+    return float(np.sqrt(np.mean((a - b) ** 2)) / np.sqrt(np.mean(b ** 2)))
+
+
+def mean_difference(a, b):
+    """Per-channel relative difference of the image means, (mean(a) − mean(b))/mean(b), shape (3,)."""
+    a = np.asarray(a, float).reshape(-1, 3).mean(axis=0)
+    b = np.asarray(b, float).reshape(-1, 3).mean(axis=0)
+    return (a - b) / b
+
+
+def box_fog_doc(camera="outside", phase=None, beta=0.015, absorption=0.002, width=32, height=24):
+    """The box_fog.json scene (data/scenes) at a small resolution, optionally with the camera inside the box
+    (at the origin, looking at (1, 2, 0.3)), another phase or another β."""
+    doc = {"camera": {"position": [0, -120, 10], "look_at": [0, 0, 0], "up": [0, 0, 1],
+                      "fov_y_deg": 50, "width": width, "height": height},
+           "media": [{"kind": "box_fog", "min": [-50, -50, -50], "max": [50, 50, 50],
+                      "beta": beta, "absorption": absorption, "rho": 1.0,
+                      "phase": copy.deepcopy(phase) if phase else {"kind": "hg", "g": 0.55}}],
+           "lights": [{"kind": "directional", "to_light": [0.3, -0.5, 0.8], "irradiance": [1.0, 0.9, 0.8]}],
+           "render": {"samples": 64, "scattering": "single", "supersample": 1, "jitter": "none", "seed": 0}}
+    if camera == "inside":
+        doc["camera"]["position"] = [0, 0, 0]
+        doc["camera"]["look_at"] = [1, 2, 0.3]
+    elif camera != "outside":
+        raise ValueError(camera)
+    return doc
