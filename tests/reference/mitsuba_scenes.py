@@ -153,7 +153,8 @@ def render_mitsuba(doc, spp, seeds=(0, 1), **scene_options):
     n = len(images)
     # Var(mean) = Var(one)/n; the sample variance over the n renders estimates Var(one).
     variance = images.var(axis=0, ddof=1).mean() if n > 1 else np.nan
-    noise = math.sqrt(variance / n) / math.sqrt(np.mean(mean ** 2))
+    scale = math.sqrt(np.mean(mean ** 2))
+    noise = math.sqrt(variance / n) / scale if scale > 0 else math.nan
     return mean, noise
 
 

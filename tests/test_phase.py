@@ -1,0 +1,153 @@
+"""Phase functions: normalisation over the sphere, forward/backward asymmetry, limits and dtypes.
+
+Normalisation is 2π ∫_{−1}^{1} p(μ) dμ = 1, by two quadratures written here:
+
+- float64: composite Gauss–Legendre (20 nodes per panel) on geometric panels in x = 1 − μ (μ near +1) and
+  y = 1 + μ (μ near −1), from 1e-14 to 1, which resolves a Henyey–Greenstein peak of width (1 − g)² ≈ 1e-6.
+- float32: Romberg on grids whose nodes are *exactly* representable in float32 (dyadic panels toward ±1,
+  the finest with spacing 2⁻²⁴ = one float32 ulp below 1), so that the only error left is the float32
+  evaluation of p, not the rounding of the nodes (a peak 8 ulps wide cannot be integrated on rounded nodes).
+"""
+
+from __future__ import annotations
+
+import math
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from scipy.integrate import romb
+
+from helpers import composite_gauss_legendre
+from scatter_jax.phase import (CornetteShanksPhase, HenyeyGreensteinPhase, IsotropicPhase,
+                               RayleighPhase)
+
+HG_GS = (-0.999, -0.9, -0.5, 0.0, 0.5, 0.9, 0.999)
+CS_GS = (-0.75, -0.5, 0.0, 0.5, 0.9, 0.99)
+
+
+def _gauss_legendre_sphere_rule():
+    breaks = np.concatenate([[0.0], np.geomspace(1e-14, 1.0, 141)])
+    x, w = composite_gauss_legendre(breaks, order=20)
+    return np.concatenate([1.0 - x, -1.0 + x]), np.concatenate([w, w])
+
+
+_MU64, _W64 = _gauss_legendre_sphere_rule()
+
+
+def _float32_exact_romberg_grid(levels=12):
+    """[(nodes, spacing)] of Romberg panels covering [−1, 1], every node exact in float32."""
+    n = 2 ** levels
+    panels = [(1.0 - 2.0 ** -levels, 1.0)]
+    panels += [(1.0 - 2.0 ** -(j - 1), 1.0 - 2.0 ** -j) for j in range(levels, 1, -1)]
+    panels += [(-b, -a) for a, b in panels]
+    panels.append((-0.5, 0.5))
+    grid = []
+    for a, b in panels:
+        mu = a + (b - a) * np.arange(n + 1) / n
+        assert np.array_equal(mu.astype(np.float32).astype(np.float64), mu)
+        grid.append((mu, (b - a) / n))
+    return grid
+
+
+_GRID32 = _float32_exact_romberg_grid()
+
+
+def sphere_integral_float64(phase) -> float:
+    p = np.asarray(phase(jnp.asarray(_MU64, jnp.float64)), np.float64)
+    return 2.0 * math.pi * float(np.sum(_W64 * p))
+
+
+def sphere_integral_float32(phase) -> float:
+    total = 0.0
+    for mu, dx in _GRID32:
+        p = phase(jnp.asarray(mu, jnp.float32))
+        assert p.dtype == jnp.float32
+        total += romb(np.asarray(p, np.float64), dx)
+    return 2.0 * math.pi * total
+
+
+def _make(kind, g, dtype):
+    if kind == "isotropic":
+        return IsotropicPhase()
+    if kind == "rayleigh":
+        return RayleighPhase()
+    cls = HenyeyGreensteinPhase if kind == "hg" else CornetteShanksPhase
+    return cls(g=jnp.asarray(g, dtype))
+
+
+CASES = ([("isotropic", None), ("rayleigh", None)] + [("hg", g) for g in HG_GS]
+         + [("cornette_shanks", g) for g in CS_GS])
+IDS = [kind if g is None else f"{kind}-g{g}" for kind, g in CASES]
+
+# Float32 HG at |g| = 0.999: p is evaluated as (1 + g² − 2gμ)^{3/2}, which cancels catastrophically near the
+# peak (denominator ≈ (1 − g)² = 1e-6 formed from terms ≈ 2 with float32 ulps ≈ 1.2e-7): the peak is off by
+# up to 10% and the sphere integral is 0.9646 (−3.5%). Writing the denominator as (1 − g)² + 2g(1 − μ)
+# (g ≥ 0) or (1 + g)² − 2g(1 + μ) (g < 0) gives −6.5e-6.
+_FLOAT32_HG_CANCELLATION = pytest.mark.xfail(
+    strict=True, reason="renderer bug: float32 HG at |g|=0.999 loses 3.5% (1 + g² − 2gμ cancels; phase.py)")
+CASES32 = [pytest.param(kind, g, id=i, marks=_FLOAT32_HG_CANCELLATION if kind == "hg" and abs(g or 0) == 0.999
+                        else ()) for (kind, g), i in zip(CASES, IDS)]
+
+
+@pytest.mark.parametrize(("kind", "g"), CASES, ids=IDS)
+def test_normalised_float64(kind, g):
+    integral = sphere_integral_float64(_make(kind, g, jnp.float64))
+    assert abs(integral - 1.0) <= 1e-6, integral
+
+
+@pytest.mark.parametrize(("kind", "g"), CASES32)
+def test_normalised_float32(kind, g):
+    integral = sphere_integral_float32(_make(kind, g, jnp.float32))
+    assert abs(integral - 1.0) <= 1e-4, integral
+
+
+def test_quadratures_resolve_the_sharpest_peak():
+    """The test's own rules integrate the exact (float64) HG at g = ±0.999 on both grids."""
+    for g in (-0.999, 0.999):
+        phase = HenyeyGreensteinPhase(g=jnp.asarray(g, jnp.float64))
+        assert abs(sphere_integral_float64(phase) - 1.0) < 1e-9
+        total = sum(romb(np.asarray(phase(jnp.asarray(mu)), np.float64), dx) for mu, dx in _GRID32)
+        assert abs(2.0 * math.pi * total - 1.0) < 1e-6
+
+
+@pytest.mark.parametrize("kind", ["hg", "cornette_shanks"])
+@pytest.mark.parametrize("g", [0.1, 0.5, 0.75, 0.9, 0.99])
+def test_positive_g_scatters_forward(kind, g):
+    mu = jnp.asarray([1.0, -1.0, 0.5, -0.5])
+    forward, backward, f_half, b_half = np.asarray(_make(kind, g, jnp.float64)(mu))
+    assert forward > backward and f_half > b_half
+    # g -> -g mirrors the function, p_{-g}(mu) = p_g(-mu): negative g scatters backward.
+    np.testing.assert_allclose(np.asarray(_make(kind, -g, jnp.float64)(mu)),
+                               np.asarray(_make(kind, g, jnp.float64)(-mu)), rtol=1e-13)
+
+
+def test_hg_closed_form_values():
+    g = 0.55
+    mu = np.linspace(-1.0, 1.0, 9)
+    expected = (1 - g * g) / (4 * math.pi * (1 + g * g - 2 * g * mu) ** 1.5)
+    np.testing.assert_allclose(np.asarray(HenyeyGreensteinPhase(g=jnp.asarray(g))(jnp.asarray(mu))),
+                               expected, rtol=1e-13)
+
+
+def test_cornette_shanks_at_zero_is_rayleigh():
+    mu = jnp.linspace(-1.0, 1.0, 101)
+    np.testing.assert_allclose(np.asarray(CornetteShanksPhase(g=jnp.asarray(0.0))(mu)),
+                               np.asarray(RayleighPhase()(mu)), rtol=1e-14, atol=0)
+    np.testing.assert_allclose(np.asarray(RayleighPhase()(mu)), 3.0 / (16 * math.pi) * (1 + np.asarray(mu) ** 2),
+                               rtol=1e-14)
+
+
+def test_hg_at_zero_is_isotropic():
+    mu = jnp.linspace(-1.0, 1.0, 11)
+    np.testing.assert_allclose(np.asarray(HenyeyGreensteinPhase(g=jnp.asarray(0.0))(mu)),
+                               np.full(11, 1 / (4 * math.pi)), rtol=1e-14)
+
+
+@pytest.mark.parametrize(("kind", "g"), [("isotropic", None), ("rayleigh", None), ("hg", 0.7),
+                                         ("cornette_shanks", 0.7)])
+@pytest.mark.parametrize("dtype", [jnp.float32, jnp.float64])
+def test_dtype_preserved(kind, g, dtype):
+    mu = jnp.linspace(-1.0, 1.0, 7, dtype=dtype)
+    out = _make(kind, g, dtype)(mu)
+    assert out.dtype == dtype and out.shape == mu.shape
