@@ -1,0 +1,234 @@
+r"""Fitting β, g, ρ (and an exposure) so that renders match target images.
+
+The residual of view k is $r_k = w_k\,(e\cdot I_k(\theta) - T_k)/\mathrm{rms}(T_k)$ (or the difference of logs),
+with $w_k$ per-pixel weights (0 where masked or where the target is not finite) and $e$ the exposure
+nuisance: `fixed` (1), `free` (one scale) or `rgb` (one per channel). The solver minimises ½Σ‖r_k‖² over
+unbounded coordinates (see `params.py`); Jacobians are forward mode (few parameters, many pixels).
+
+At the optimum, the Gauss–Newton covariance $s^2 (J^T J)^{-1}$, $s^2 = \sum r^2/(N - P)$, gives 1σ and the
+correlations. Before trusting them, the Jacobian's conditioning is checked: with its columns scaled to unit
+norm, a condition number above `DEGENERATE_CONDITION` means that some combination of the parameters leaves
+the image unchanged (β and ρ enter as β·ρ when absorption is 0; β and a free exposure in a thin medium) and
+the result says which, instead of quoting noise as error bars.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from dataclasses import dataclass, field
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import scatter_jax as sj
+from scatter_jax._schema import SceneError
+
+from . import params as P
+from .solvers import SOLVERS, solve
+
+EXPOSURE_MODES = ("fixed", "free", "rgb")
+DEGENERATE_CONDITION = 1e6
+WEAK_CONDITION = 1e3
+
+
+@dataclass
+class View:
+    """One image to match: a scene and a target (H, W, 3); optional per-pixel weights (H, W) or (H, W, 3)."""
+
+    scene: sj.Scene
+    target: np.ndarray
+    weights: np.ndarray | None = None
+
+
+@dataclass
+class FitResult:
+    params: dict
+    std: dict
+    correlation: list
+    names: list
+    loss: float
+    steps: int
+    converged: bool
+    message: str
+    time_s: float
+    exposure: list | None = None
+    condition_number: float = float("nan")
+    identifiable: bool = True
+    degeneracy: str | None = None
+    relative_rmse: list = field(default_factory=list)
+
+    def to_json(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+def _prepare_view(view: View, space: str):
+    scene = view.scene
+    target = np.asarray(view.target, dtype=float)
+    expected = (scene.camera.height, scene.camera.width, 3)
+    if target.shape != expected:
+        raise SceneError(f"target: size {target.shape[1]}x{target.shape[0]} differs from the camera's "
+                         f"{expected[1]}x{expected[0]} (resize it, or use --resize)")
+    weights = np.ones(expected) if view.weights is None else np.broadcast_to(
+        np.asarray(view.weights, float).reshape(expected[:2] + (-1,)), expected).copy()
+    usable = np.isfinite(target) & (target >= 0) if space == "log" else np.isfinite(target)
+    weights = np.where(usable, weights, 0.0)
+    target = np.where(usable, target, 0.0)
+    if not np.any(weights > 0):
+        raise SceneError("target: no finite pixel to fit")
+    scale = np.sqrt(np.sum(weights * target ** 2) / np.sum(weights))
+    if not scale > 0:
+        raise SceneError("target: every fitted pixel is 0")
+    dtype = scene.camera.position.dtype
+    return (dataclasses.replace(scene, document=None), jnp.asarray(target, dtype), jnp.asarray(weights, dtype),
+            jnp.asarray(scale, dtype))
+
+
+def _unit_jacobian_diagonal(parameters, values):
+    """dθ/du for each parameter at its value."""
+    out = []
+    for p, v in zip(parameters, values):
+        if p.kind == "positive":
+            out.append(v)
+        else:
+            s = (v - p.lo) / (p.hi - p.lo)
+            out.append((p.hi - p.lo) * s * (1 - s))
+    return np.asarray(out)
+
+
+def fit_views(views: list[View], free=("beta", "g"), *, init: dict | None = None, solver: str = "lm",
+              exposure: str = "fixed", space: str = "linear", max_steps: int = 100, rtol: float = 1e-6,
+              progress=None) -> FitResult:
+    """Fit the parameters named in `free` (shared by all views) so each view's render matches its target.
+
+    **Arguments:** `views`; `free`: names (see `params.py`); `init`: starting values by name (default: the
+    first scene's); `solver`: lm | gauss-newton | bfgs | lbfgsb; `exposure`: fixed | free | rgb; `space`:
+    linear | log radiance; `progress(step, loss, values)` is called after each step.
+    **Returns:** a `FitResult`.
+    """
+    if solver not in SOLVERS:
+        raise SceneError(f"solver: {solver!r} is not one of {', '.join(SOLVERS)}")
+    if exposure not in EXPOSURE_MODES:
+        raise SceneError(f"exposure: {exposure!r} is not one of {', '.join(EXPOSURE_MODES)}")
+    if space not in ("linear", "log"):
+        raise SceneError(f"space: {space!r} is not 'linear' or 'log'")
+    if not free:
+        raise SceneError("fit: name at least one parameter")
+    prepared = [_prepare_view(v, space) for v in views]
+    per_view = [P.resolve(v.scene, free) for v in views]
+    parameters = per_view[0]
+    init = dict(init or {})
+    unknown = set(init) - set(free)
+    if unknown:
+        raise SceneError(f"init: {', '.join(sorted(unknown))} not among the fitted parameters")
+    start = [float(init[p.name]) if p.name in init else P.scalar_value(p, views[0].scene) for p in parameters]
+    P.check_start(parameters, start)
+    colours = [P.colours(v.scene, ps) for v, ps in zip(views, per_view)]
+    n_exposure = {"fixed": 0, "free": 1, "rgb": 3}[exposure]
+    dtype = prepared[0][1].dtype
+    u0 = jnp.concatenate([jnp.asarray([p.to_unbounded(v) for p, v in zip(parameters, start)], dtype),
+                          jnp.zeros((n_exposure,), dtype)])
+    n_params = len(parameters)
+
+    def residual_fn(u, args):
+        pieces = []
+        for (scene, target, weights, scale), ps, colour in zip(args[0], per_view, args[1]):
+            values = [p.from_unbounded(u[i]) for i, p in enumerate(ps)]
+            image = sj.render(P.set_values(scene, ps, values, colour))
+            if n_exposure:
+                image = image * jnp.exp(u[n_params:])
+            if space == "log":
+                eps = 1e-6 * scale
+                difference = (jnp.log(image + eps) - jnp.log(target + eps))
+            else:
+                difference = (image - target) / scale
+            pieces.append((weights * difference).reshape(-1))
+        return jnp.concatenate(pieces)
+
+    args = (prepared, colours)
+    loss_of = jax.jit(lambda u, a: 0.5 * jnp.sum(residual_fn(u, a) ** 2))
+
+    def on_step(step, u):
+        if progress is not None:
+            values = [float(p.from_unbounded(u[i])) for i, p in enumerate(parameters)]
+            progress(step, float(loss_of(u, args)), dict(zip(free, values)))
+
+    began = time.perf_counter()
+    outcome = solve(solver, residual_fn, u0, args, max_steps=max_steps, on_step=on_step, rtol=rtol)
+    u = outcome.y
+    residual = residual_fn(u, args)
+    loss = float(0.5 * jnp.sum(residual ** 2))
+    if not np.isfinite(loss):
+        outcome.converged = False
+        outcome.message = "the loss is not finite at the solution"
+    jac_u = np.asarray(jax.jacfwd(residual_fn)(u, args), float)
+    values = np.asarray([float(p.from_unbounded(u[i])) for i, p in enumerate(parameters)])
+    exposure_values = np.exp(np.asarray(u[n_params:], float))
+    d_theta = np.concatenate([_unit_jacobian_diagonal(parameters, values), exposure_values])
+    jac = jac_u / d_theta[None, :]
+    n_used = int(sum(int(np.sum(np.asarray(w) > 0)) for _, _, w, _ in prepared))
+    names = list(free) + [f"exposure[{i}]" for i in range(n_exposure)]
+    std, correlation, condition, degeneracy = _uncertainty(jac, residual, n_used, names, views, free)
+    elapsed = time.perf_counter() - began
+
+    reported = {}
+    for p, v in zip(parameters, values):
+        if p.shape_of:
+            colour = np.asarray(colours[0][p.path])
+            reported[p.name] = float(v) if np.allclose(colour, 1.0) else [float(x) for x in v * colour]
+        else:
+            reported[p.name] = float(v)
+    rmses = []
+    for (scene, target, weights, _), ps, colour in zip(prepared, per_view, colours):
+        image = sj.render(P.set_values(scene, ps, [jnp.asarray(v) for v in values], colour))
+        if n_exposure:
+            image = image * jnp.asarray(exposure_values, image.dtype)
+        mask = np.asarray(weights) > 0
+        rmses.append(float(np.sqrt(np.mean((np.asarray(image)[mask] - np.asarray(target)[mask]) ** 2))
+                           / np.sqrt(np.mean(np.asarray(target)[mask] ** 2))))
+    return FitResult(params=reported, std=dict(zip(names, std)), correlation=correlation, names=names,
+                     loss=loss, steps=outcome.steps, converged=outcome.converged, message=outcome.message,
+                     time_s=elapsed, exposure=[float(x) for x in exposure_values] or None,
+                     condition_number=condition, identifiable=degeneracy is None or condition <
+                     DEGENERATE_CONDITION, degeneracy=degeneracy, relative_rmse=rmses)
+
+
+def _uncertainty(jac, residual, n_used, names, views, free):
+    """1σ, correlation and conditioning from the Jacobian at the optimum (physical coordinates)."""
+    n_params = jac.shape[1]
+    norms = np.linalg.norm(jac, axis=0)
+    if np.any(norms == 0):
+        dead = [n for n, x in zip(names, norms) if x == 0]
+        message = f"{', '.join(dead)} does not change the image: it cannot be fitted from it"
+        return [None] * n_params, np.full((n_params, n_params), np.nan).tolist(), float("inf"), message
+    unit = jac / norms
+    _, singular, vt = np.linalg.svd(unit, full_matrices=False)
+    condition = float(singular[0] / max(singular[-1], 1e-300))
+    dof = max(n_used - n_params, 1)
+    s2 = float(np.sum(np.asarray(residual, float) ** 2)) / dof
+    covariance = s2 * np.linalg.pinv(jac.T @ jac)
+    std = np.sqrt(np.maximum(np.diag(covariance), 0.0))
+    correlation = covariance / np.outer(std, std).clip(1e-300)
+    degeneracy = None
+    if condition > WEAK_CONDITION:
+        direction = vt[-1] / norms  # physical-coordinate direction that changes nothing
+        direction = direction / np.max(np.abs(direction))
+        involved = [n for n, d in zip(names, vt[-1]) if abs(d) > 0.1]
+        combination = " ".join(f"{d:+.3g}·Δ{n}" for n, d in zip(names, direction) if abs(d) > 1e-3)
+        strength = "not identifiable" if condition > DEGENERATE_CONDITION else "poorly constrained"
+        degeneracy = (f"{', '.join(involved)} {strength} from these images: moving along {combination} barely "
+                      f"changes them (condition number {condition:.2g})")
+        if "beta" in free and "rho" in free:
+            degeneracy += "; β and ρ enter as β·ρ in scattering and absorption·ρ in absorption: fix one"
+        if condition > DEGENERATE_CONDITION:
+            for i, n in enumerate(names):
+                if n in involved:
+                    std[i] = np.nan
+    std_list = [None if not np.isfinite(x) else float(x) for x in std]
+    return std_list, np.where(np.isfinite(correlation), correlation, np.nan).tolist(), condition, degeneracy
+
+
+def fit(scene, target, free=("beta", "g"), *, weights=None, **options) -> FitResult:
+    """Fit one image (see `fit_views` for the options)."""
+    return fit_views([View(scene, target, weights)], free, **options)
