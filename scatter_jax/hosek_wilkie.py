@@ -38,7 +38,9 @@ MI_CIE_Y_NORMALIZATION`` with ``MI_CIE_Y_NORMALIZATION = 1 / 106.750259399414062
 `directions` are unit vectors (..., 3) in a z-up frame; `sun_direction` is a unit (3,) vector (it is
 normalised here). Directions at or below the horizon (z ≤ 0) give 0, with finite gradients.
 `turbidity` and `albedo` are scalars (use `jax.vmap` for batches); the result is differentiable in both
-(and in the directions). Out-of-range parameters (T outside [1, 10], a outside [0, 1], sun elevation
+(piecewise linear in turbidity: at an integer level the gradient is that of the segment above it, at T = 10
+that of [9, 10]) and in the directions and the sun direction (except at sun elevation 0, where
+t ∝ η^(1/3) has an infinite derivative). Out-of-range parameters (T outside [1, 10], a outside [0, 1], sun elevation
 outside [0°, 90°]) raise `ValueError` when concrete, and an `equinox.error_if` runtime error when traced.
 The computation runs in the floating dtype of the inputs (float32 unless given float64).
 """
@@ -214,7 +216,7 @@ def _prepare(directions, sun_direction, turbidity, albedo):
     sun = jnp.asarray(sun, dtype=dtype)
     turbidity = jnp.asarray(turbidity, dtype=dtype)
     albedo = jnp.asarray(albedo, dtype=dtype)
-    sun_elevation = jnp.arctan2(sun[2], jnp.hypot(sun[0], sun[1]))
+    sun_elevation = jnp.arctan2(sun[2], _safe_norm(sun[:2]))
     return dtype, directions, sun, sun_elevation, turbidity, albedo
 
 
@@ -241,12 +243,15 @@ def _evaluate(params: Array, mean_radiance: Array, directions: Array, sun: Array
     return jnp.where(above[..., None], f * mean_radiance, 0.0)
 
 
-def _radiance(kind, directions, sun_direction, turbidity, albedo):
-    dtype, directions, sun, sun_elevation, turbidity, albedo = _prepare(
-        directions, sun_direction, turbidity, albedo
-    )
-    params, mean_radiance = _coefficients(kind, dtype, sun_elevation, turbidity, albedo)
+@functools.partial(jax.jit, static_argnums=0)
+def _core(kind, directions, sun, sun_elevation, turbidity, albedo):
+    params, mean_radiance = _coefficients(kind, directions.dtype, sun_elevation, turbidity, albedo)
     return _evaluate(params, mean_radiance, directions, sun)
+
+
+def _radiance(kind, directions, sun_direction, turbidity, albedo):
+    _, directions, sun, sun_elevation, turbidity, albedo = _prepare(directions, sun_direction, turbidity, albedo)
+    return _core(kind, directions, sun, sun_elevation, turbidity, albedo)
 
 
 def radiance(

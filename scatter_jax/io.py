@@ -91,7 +91,7 @@ def _default_file_mode() -> int:
     return 0o666 & ~umask
 
 
-def _atomic_write(path: PathLike, suffix: str, writer: Callable[[str], None]) -> None:
+def atomic_write(path: PathLike, suffix: str, writer: Callable[[str], None]) -> None:
     """Call `writer(tmp_path)` on a temporary file next to `path`, then rename it
     onto `path`. On any failure the temporary file is removed and `path` is left
     as it was."""
@@ -208,7 +208,7 @@ def write_exr(
         except RuntimeError as e:
             raise OSError(f"{os.fspath(path)}: cannot write EXR: {_one_line(e)}") from e
 
-    _atomic_write(path, ".exr", writer)
+    atomic_write(path, ".exr", writer)
 
 
 def _read_exr_channels(path: str) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
@@ -411,7 +411,7 @@ def write_png(path: PathLike, radiance: ArrayLike, exposure: float | None = None
     def writer(tmp: str) -> None:
         iio.imwrite(tmp, image, plugin="pillow", extension=".png")
 
-    _atomic_write(path, ".png", writer)
+    atomic_write(path, ".png", writer)
 
 
 def read_image(path: PathLike) -> np.ndarray:

@@ -46,6 +46,14 @@ class RayleighPhase(Phase):
         return (3.0 / (16.0 * math.pi)) * (1.0 + cos_theta * cos_theta)
 
 
+def _hg_denominator(g, cos_theta):
+    """1 + g² − 2g cosθ without cancellation near the peak: (1 − g)² + 2g(1 − cosθ) for g ≥ 0 and
+    (1 + g)² − 2g(1 + cosθ) for g < 0 (in float32 the naive sum loses 10% of the peak at |g| = 0.999)."""
+    forward = (1.0 - g) ** 2 + 2.0 * g * (1.0 - cos_theta)
+    backward = (1.0 + g) ** 2 - 2.0 * g * (1.0 + cos_theta)
+    return jnp.where(g >= 0, forward, backward)
+
+
 class HenyeyGreensteinPhase(Phase):
     """Standard, normalised Henyey–Greenstein (1941):
     $p = \\frac{1 - g^2}{4\\pi\\,(1 + g^2 - 2g\\cos\\theta)^{3/2}}$, g in [−0.999, 0.999].
@@ -57,7 +65,7 @@ class HenyeyGreensteinPhase(Phase):
 
     def __call__(self, cos_theta):
         g = self.g
-        denom = 1.0 + g * g - 2.0 * g * cos_theta
+        denom = _hg_denominator(g, cos_theta)
         return _INV_4PI * (1.0 - g * g) / (denom * jnp.sqrt(denom))
 
 
@@ -71,6 +79,6 @@ class CornetteShanksPhase(Phase):
 
     def __call__(self, cos_theta):
         g = self.g
-        denom = 1.0 + g * g - 2.0 * g * cos_theta
+        denom = _hg_denominator(g, cos_theta)
         norm = 3.0 * (1.0 - g * g) / (8.0 * math.pi * (2.0 + g * g))
         return norm * (1.0 + cos_theta * cos_theta) / (denom * jnp.sqrt(denom))

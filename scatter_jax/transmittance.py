@@ -24,6 +24,11 @@ from ._intersect import safe_sqrt
 LUT_ALTITUDE_SIZE = 64
 LUT_COS_ZENITH_SIZE = 256
 LUT_QUADRATURE_NODES = 128
+# Columns fall off roughly exponentially with altitude, so the table holds log(column + offset) and
+# interpolates that (linear interpolation of the columns themselves is 5% off at 10 km, where rows are about
+# one Mie scale height apart). The offset keeps log finite where a column is 0 (ozone above its layer);
+# 1 mm of sea-level air is an optical depth below 1e-7.
+LOG_OFFSET_M = 1e-3
 
 
 def exponential_column(altitude_m, top_m, scale_height_m):
@@ -68,7 +73,7 @@ class ColumnDensityLUT(eqx.Module):
     $d_{max} = \\rho + H$. Both run over [0, 1] at the table's nodes.
     """
 
-    table: Float[Array, "n_r n_mu c"]
+    table: Float[Array, "n_r n_mu c"]  # log(column + LOG_OFFSET_M)
     planet_radius_m: Float[Array, ""]
     top_radius_m: Float[Array, ""]
 
@@ -87,7 +92,7 @@ class ColumnDensityLUT(eqx.Module):
         d_max = rho + big_h
         x_mu = (d - d_min) / jnp.maximum(d_max - d_min, 1e-6)
         x_r = rho / big_h
-        return _bilinear(self.table, x_r, x_mu)
+        return jnp.exp(_bilinear(self.table, x_r, x_mu)) - LOG_OFFSET_M
 
 
 def _bilinear(table, x0, x1):
@@ -134,5 +139,5 @@ def build_column_lut(planet_radius_m, top_radius_m, densities_at_altitude, dtype
     r_s = jnp.sqrt(jnp.maximum(excess, 0.0) + rg * rg)
     altitude = jnp.maximum(excess, 0.0) / (r_s + rg)
     density = densities_at_altitude(altitude)  # (n_r, n_mu, n_nodes, c)
-    table = jnp.sum(density * w[..., None], axis=2)
+    table = jnp.log(jnp.sum(density * w[..., None], axis=2) + LOG_OFFSET_M)
     return ColumnDensityLUT(table=table, planet_radius_m=rg, top_radius_m=rt)

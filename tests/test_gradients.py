@@ -40,7 +40,7 @@ def _atmosphere_scene(shape, dtype=jnp.float64):
 
 _WEIGHTS = np.random.default_rng(7).uniform(0.2, 1.8, size=(4, 6, 3))
 
-# (scene builder, field name, accessor, finite-difference step relative to the value)
+# name -> (scene builder, accessor of the traced field); the finite-difference step is 1e-5 × |value|.
 FIELDS = {
     "box.beta": (_box_scene, lambda s: s.media[0].beta),
     "box.phase.g": (_box_scene, lambda s: s.media[0].phase.g),

@@ -359,18 +359,10 @@ def test_spherical_transmittance_rayleigh_blue(lut_columns, altitude):
     assert max(errors) <= 1e-3
 
 
-# LUT resolution (a finding, not a crash): the 64 altitude rows are spaced ~1 km apart at 10 km and ~2.4 km at
-# 60 km, i.e. 0.8–2 Mie scale heights, and the table interpolates the columns linearly, so Mie columns from
-# high points are off by several per cent: at 10 km +3…+5% for every μ (optical depth ≤ 1e-3; the worst ray
-# that counts, μ = −0.025 with τ = 1.2e-3, is +1.5%); at 60 km, for rays that graze the ground (τ 0.1–0.9),
-# +1.4…+3.1%. Rayleigh columns (scale height 8 km) stay within 0.6%.
-_MIE_LUT = pytest.mark.xfail(strict=True, reason="LUT altitude resolution: Mie column 1.5% (10 km) and 3.1% "
-                                                 "(60 km, grazing rays) too large")
-
-
+# The table interpolates log(column): with linear interpolation of the columns themselves, Mie columns from
+# 10 km and 60 km (rows 0.8–2 Mie scale heights apart) were 1.5–5% too large.
 @pytest.mark.parametrize(("component", "altitude"), [
-    pytest.param(c, h, marks=_MIE_LUT if c == "mie" and h >= 10e3 else ())
-    for c in ("rayleigh", "mie") for h in LUT_ALTITUDES])
+    (c, h) for c in ("rayleigh", "mie") for h in LUT_ALTITUDES])
 def test_spherical_column_density(lut_columns, component, altitude):
     index = 0 if component == "rayleigh" else 1
     k = COMPONENT_EXTINCTION[component]

@@ -80,14 +80,9 @@ CASES = ([("isotropic", None), ("rayleigh", None)] + [("hg", g) for g in HG_GS]
          + [("cornette_shanks", g) for g in CS_GS])
 IDS = [kind if g is None else f"{kind}-g{g}" for kind, g in CASES]
 
-# Float32 HG at |g| = 0.999: p is evaluated as (1 + g² − 2gμ)^{3/2}, which cancels catastrophically near the
-# peak (denominator ≈ (1 − g)² = 1e-6 formed from terms ≈ 2 with float32 ulps ≈ 1.2e-7): the peak is off by
-# up to 10% and the sphere integral is 0.9646 (−3.5%). Writing the denominator as (1 − g)² + 2g(1 − μ)
-# (g ≥ 0) or (1 + g)² − 2g(1 + μ) (g < 0) gives −6.5e-6.
-_FLOAT32_HG_CANCELLATION = pytest.mark.xfail(
-    strict=True, reason="renderer bug: float32 HG at |g|=0.999 loses 3.5% (1 + g² − 2gμ cancels; phase.py)")
-CASES32 = [pytest.param(kind, g, id=i, marks=_FLOAT32_HG_CANCELLATION if kind == "hg" and abs(g or 0) == 0.999
-                        else ()) for (kind, g), i in zip(CASES, IDS)]
+# Float32 HG at |g| = 0.999 is the hard case: 1 + g² − 2gμ ≈ 1e-6 near the peak cancels unless it is formed
+# as (1 − g)² + 2g(1 − μ) (g ≥ 0) or (1 + g)² − 2g(1 + μ) (g < 0), as phase.py does.
+CASES32 = [pytest.param(kind, g, id=i) for (kind, g), i in zip(CASES, IDS)]
 
 
 @pytest.mark.parametrize(("kind", "g"), CASES, ids=IDS)

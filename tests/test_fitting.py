@@ -1,0 +1,180 @@
+"""Fitting: recovery of known parameters from the project's own renders, degeneracies, solvers, joint fits."""
+
+import copy
+import json
+import subprocess
+import sys
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import fitting
+import scatter_jax as sj
+
+BOX = {
+    "camera": {"position": [0, -120, 10], "look_at": [0, 0, 0], "fov_y_deg": 50, "width": 16, "height": 12},
+    "media": [{"kind": "box_fog", "min": [-50, -50, -50], "max": [50, 50, 50], "beta": 0.015,
+               "absorption": 0.002, "phase": {"kind": "hg", "g": 0.55}}],
+    "lights": [{"kind": "directional", "to_light": [0.3, -0.5, 0.8], "irradiance": [1.0, 0.9, 0.8]}],
+    "render": {"samples": 32},
+}
+
+
+def scene_of(document=BOX, **changes):
+    document = copy.deepcopy(document)
+    for key, value in changes.items():
+        document["media"][0][key] = value
+    return sj.load_scene(document, dtype=jnp.float64)
+
+
+@pytest.fixture(scope="module")
+def target():
+    return np.asarray(sj.render(scene_of()))
+
+
+@pytest.mark.parametrize("start", [{"beta": 0.0045, "g": 0.1}, {"beta": 0.05, "g": -0.3}])
+def test_recovers_beta_and_g_noise_free(target, start):
+    result = fitting.fit(scene_of(), target, ("beta", "g"), init=start)
+    assert result.converged, result.message
+    assert result.params["beta"] == pytest.approx(0.015, rel=1e-6)
+    assert result.params["g"] == pytest.approx(0.55, abs=1e-6)
+    assert result.identifiable and result.condition_number < 100
+
+
+def test_recovers_with_one_percent_noise_and_honest_error_bars(target):
+    rng = np.random.default_rng(0)
+    noisy = target * (1 + 0.01 * rng.standard_normal(target.shape))
+    result = fitting.fit(scene_of(), noisy, ("beta", "g"), init={"beta": 0.0045, "g": 0.1})
+    assert result.converged
+    for name, truth in (("beta", 0.015), ("g", 0.55)):
+        assert abs(result.params[name] - truth) < 4 * result.std[name], (name, result.params, result.std)
+    assert 0 < result.std["beta"] < 0.01 * 0.015
+
+
+@pytest.mark.parametrize("kind, g", [("hg", 0.99), ("hg", -0.9), ("cornette_shanks", 0.98),
+                                     ("cornette_shanks", -0.74)])
+def test_edges_of_the_g_range(kind, g):
+    scene = scene_of(phase={"kind": kind, "g": g})
+    image = np.asarray(sj.render(scene))
+    # This view sees scattering angles near cos θ ≈ −0.55: a strongly backward g has a narrow basin and a
+    # second, forward minimum (near g ≈ 0.59 for g = −0.9), so start within 0.1 of the edge.
+    start = g - 0.1 if g > 0 else g + 0.1
+    result = fitting.fit(scene_of(phase={"kind": kind, "g": start}), image, ("g",))
+    assert result.params["g"] == pytest.approx(g, abs=1e-4)
+
+
+def test_beta_rho_degeneracy_is_reported():
+    scene = scene_of(absorption=0.0)
+    image = np.asarray(sj.render(scene))
+    result = fitting.fit(scene, image, ("beta", "rho"), init={"beta": 0.01, "rho": 1.0})
+    assert not result.identifiable
+    assert "β·ρ" in result.degeneracy and "beta" in result.degeneracy
+    assert result.std["beta"] is None and result.std["rho"] is None
+    # The product is what the image constrains, and it is recovered.
+    assert result.params["beta"] * result.params["rho"] == pytest.approx(0.015, rel=1e-6)
+
+
+def test_free_exposure_in_a_thin_medium_is_flagged():
+    thin = scene_of(beta=1e-5, absorption=0.0)
+    image = np.asarray(sj.render(thin))
+    result = fitting.fit(thin, image * 3.0, ("beta",), exposure="free", init={"beta": 2e-5})
+    assert result.degeneracy is not None and "exposure" in result.degeneracy
+
+
+def test_lm_and_lbfgsb_agree(target):
+    rng = np.random.default_rng(1)
+    noisy = target * (1 + 0.01 * rng.standard_normal(target.shape))
+    lm = fitting.fit(scene_of(), noisy, ("beta", "g"), init={"beta": 0.01, "g": 0.3}, solver="lm")
+    lb = fitting.fit(scene_of(), noisy, ("beta", "g"), init={"beta": 0.01, "g": 0.3}, solver="lbfgsb",
+                     max_steps=300)
+    assert lb.converged, lb.message
+    assert lb.params["beta"] == pytest.approx(lm.params["beta"], rel=1e-4)
+    assert lb.params["g"] == pytest.approx(lm.params["g"], abs=1e-4)
+
+
+def test_rgb_exposure_recovers_white_balance(target):
+    balance = np.array([2.0, 1.5, 0.5])
+    result = fitting.fit(scene_of(), target * balance, ("beta", "g"), exposure="rgb",
+                         init={"beta": 0.01, "g": 0.3})
+    np.testing.assert_allclose(result.exposure, balance, rtol=1e-5)
+    assert result.params["beta"] == pytest.approx(0.015, rel=1e-5)
+
+
+def test_joint_fit_of_two_views_beats_either_alone(target):
+    rng = np.random.default_rng(2)
+    inside = copy.deepcopy(BOX)
+    inside["camera"].update(position=[0, 0, 0], look_at=[1, 2, 0.3])
+    scene_b = sj.load_scene(inside, dtype=jnp.float64)
+    image_b = np.asarray(sj.render(scene_b))
+    noisy_a = target * (1 + 0.02 * rng.standard_normal(target.shape))
+    noisy_b = image_b * (1 + 0.02 * rng.standard_normal(image_b.shape))
+    start = {"beta": 0.01, "g": 0.3}
+    alone_a = fitting.fit(scene_of(), noisy_a, ("beta", "g"), init=start)
+    alone_b = fitting.fit(scene_b, noisy_b, ("beta", "g"), init=start)
+    joint = fitting.fit_views([fitting.View(scene_of(), noisy_a), fitting.View(scene_b, noisy_b)],
+                              ("beta", "g"), init=start)
+    for name in ("beta", "g"):
+        assert joint.std[name] < min(alone_a.std[name], alone_b.std[name])
+
+
+def test_coloured_beta_fits_one_scale():
+    scene = scene_of(beta=[0.02, 0.015, 0.01])
+    image = np.asarray(sj.render(scene))
+    result = fitting.fit(scene_of(beta=[0.008, 0.006, 0.004]), image, ("beta",))
+    np.testing.assert_allclose(result.params["beta"], [0.02, 0.015, 0.01], rtol=1e-6)
+
+
+def test_bad_inputs():
+    scene = scene_of()
+    with pytest.raises(sj.SceneError, match="target: size 4x3 differs from the camera's 16x12"):
+        fitting.fit(scene, np.ones((3, 4, 3)), ("beta",))
+    with pytest.raises(sj.SceneError, match="no finite pixel"):
+        fitting.fit(scene, np.full((12, 16, 3), np.nan), ("beta",))
+    with pytest.raises(sj.SceneError, match="cannot fit 'phase.x'"):
+        fitting.fit(scene, np.ones((12, 16, 3)), ("media[0].phase.x",))
+    with pytest.raises(sj.SceneError, match="rho: starts at 0"):
+        fitting.fit(scene, np.ones((12, 16, 3)), ("rho",), init={"rho": 0.0})
+    isotropic = scene_of(phase={"kind": "isotropic"})
+    with pytest.raises(sj.SceneError, match="has no g"):
+        fitting.fit(isotropic, np.ones((12, 16, 3)), ("g",))
+
+
+def test_cli_end_to_end_and_bad_targets(tmp_path, target):
+    from scatter_jax import io
+
+    scene_file = tmp_path / "scene.json"
+    scene_file.write_text(json.dumps(BOX))
+    target_file = tmp_path / "target.exr"
+    io.write_exr(target_file, target, None, None)
+    out = tmp_path / "result.json"
+
+    def run(*args):
+        return subprocess.run([sys.executable, "-m", "fitting.cli", "--scene", str(scene_file), *map(str, args)],
+                              capture_output=True, text=True, timeout=300)
+
+    result = run("--target", target_file, "--fit", "beta,g", "--init", "beta=0.005,g=0.1", "--out", out,
+                 "--float64", "--residual-png", tmp_path / "res.png")
+    assert result.returncode == 0, result.stderr
+    document = json.loads(out.read_text())
+    for key in ("params", "std", "correlation", "loss", "steps", "converged", "message", "time_s", "version",
+                "scene_sha256"):
+        assert key in document
+    assert document["params"]["beta"] == pytest.approx(0.015, rel=1e-4)
+    assert (tmp_path / "res.png").exists()
+    assert "step" in result.stderr  # progress
+
+    corrupt = tmp_path / "corrupt.exr"
+    corrupt.write_bytes(b"\x76\x2f\x31\x01garbage")
+    small = tmp_path / "small.exr"
+    io.write_exr(small, target[:6, :8], None, None)
+    for target_arg, message in ((tmp_path / "missing.exr", "missing.exr"), (corrupt, "corrupt.exr"),
+                                (small, "differs from the camera's 16x12 (pass --resize")):
+        bad_out = tmp_path / "bad.json"
+        result = run("--target", target_arg, "--fit", "beta", "--out", bad_out)
+        assert result.returncode == 2, result.stderr
+        assert len(result.stderr.strip().splitlines()) == 1 and message in result.stderr
+        assert not bad_out.exists()
+    result = run("--target", small, "--fit", "beta", "--out", tmp_path / "resized.json", "--resize",
+                 "--max-steps", "2", "--quiet")
+    assert result.returncode == 0, result.stderr
