@@ -243,6 +243,12 @@ def _evaluate(params: Array, mean_radiance: Array, directions: Array, sun: Array
     return jnp.where(above[..., None], f * mean_radiance, 0.0)
 
 
+def radiance_from_coefficients(params: Array, mean_radiance: Array, directions: Array, sun: Array) -> Array:
+    """F(θ, γ)·L_M (..., C) from coefficients of `sky_coefficients`: evaluate many directions cheaply once
+    the per-sky interpolation is done (the renderer does it once per frame)."""
+    return _evaluate(params, mean_radiance, directions, sun)
+
+
 @functools.partial(jax.jit, static_argnums=0)
 def _core(kind, directions, sun, sun_elevation, turbidity, albedo):
     params, mean_radiance = _coefficients(kind, directions.dtype, sun_elevation, turbidity, albedo)

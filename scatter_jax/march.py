@@ -66,12 +66,13 @@ def _segment_boundaries(media, origin, direction, t_near, t_end, samples):
     return jnp.sort(jnp.concatenate(pieces))
 
 
-def march_ray(media, lights, origin, direction, t_near, t_far, jitter, samples):
+def march_ray(media, lights, origin, direction, t_near, t_far, jitter, samples, sky=None):
     """Single-scattered radiance along one ray.
 
     **Arguments:** `media`, `lights`: tuples of prepared media and lights; `origin`, `direction` (3,), unit
     direction; `t_near`, `t_far`: the marched range (m); `jitter`: where in each segment the source is
-    evaluated, in [0, 1) (0.5 = the centre); `samples`: segments per medium (static).
+    evaluated, in [0, 1) (0.5 = the centre); `samples`: segments per medium (static); `sky`: a prepared sky
+    seen by rays that leave the scene, lit by the first light, or None.
 
     **Returns:** `(radiance (c,), transmittance (c,), depth)`: radiance (the input irradiance's units per sr),
     the view transmittance to the end of the ray, and the distance to the ground (inf where none is hit).
@@ -137,6 +138,8 @@ def march_ray(media, lights, origin, direction, t_near, t_far, jitter, samples):
     escapes = ~jnp.isfinite(t_ground) & ~jnp.isfinite(t_far)
     for light in lights:
         background = background + jnp.where(escapes, light.disk_radiance(direction), 0.0)
+    if sky is not None:
+        background = background + jnp.where(escapes, sky.radiance(direction, lights[0].to_light), 0.0)
     radiance = radiance + transmittance * background
     depth = jnp.where(hits_ground, t_ground, jnp.inf)
     return radiance, transmittance, depth

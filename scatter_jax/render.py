@@ -49,6 +49,7 @@ def _render_layers(scene: Scene):
     options = scene.options
     camera = scene.camera
     media = tuple(medium.prepare() for medium in scene.media)
+    sky = None if scene.sky is None else scene.sky.prepare(scene.lights[0].to_light)
     directions, near, far, valid = camera.rays(options.supersample)
     height, width, subsamples = near.shape
     jitter = jnp.broadcast_to(_jitter_offsets(options, height, width, near.dtype)[..., None], near.shape)
@@ -56,7 +57,7 @@ def _render_layers(scene: Scene):
     def one_ray(ray):
         direction, t_near, t_far, offset = ray
         return march_ray(media, scene.lights, camera.position, direction, t_near, t_far, offset,
-                         options.samples)
+                         options.samples, sky)
 
     rays = (directions.reshape(-1, 3), near.reshape(-1), far.reshape(-1), jitter.reshape(-1))
     radiance, transmittance, depth = jax.lax.map(one_ray, rays, batch_size=options.chunk_rays)

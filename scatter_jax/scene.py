@@ -24,6 +24,7 @@ from ._schema import REQUIRED, SceneError, Section, describe
 from .camera import Camera
 from .lights import SUN_IRRADIANCE_RGB, DirectionalLight
 from .media import BoxFog, EarthAtmosphere, HeightFog
+from .sky import HosekWilkieSky, spectral_resampling
 from .phase import (CORNETTE_SHANKS_G_RANGE, HG_G_RANGE, CornetteShanksPhase, HenyeyGreensteinPhase,
                     IsotropicPhase, RayleighPhase)
 
@@ -69,6 +70,8 @@ class Scene(eqx.Module):
     options: RenderOptions = eqx.field(static=True)
     # (c, 3) weights from the render's channels to linear sRGB; None in RGB mode.
     channels_to_rgb: jnp.ndarray | None
+    # Radiance from beyond the scene for rays that leave it (None: black).
+    sky: HosekWilkieSky | None = None
     # The scene document with every default filled in (not part of what a render traces).
     document: dict | None = None
 
@@ -242,6 +245,24 @@ def _light(s: Section, ch: _Channels):
                             angular_radius_rad=None if radius is None else jnp.asarray(math.radians(radius), s.dtype))
 
 
+def _sky(s: Section, lights, wavelengths):
+    s.choice("kind", ("hosek_wilkie",))
+    turbidity = s.number("turbidity", 3.0, lo=1.0, hi=10.0)
+    albedo = s.number("albedo", 0.1, lo=0.0, hi=1.0)
+    scale = s.number("scale", 1.0, lo=0.0)
+    s.finish()
+    if not lights:
+        raise s.error("kind", "a Hosek–Wilkie sky is lit by the first directional light; the scene has none")
+    to_sun = np.asarray(lights[0].to_light, float)
+    elevation = math.degrees(math.asin(max(-1.0, min(1.0, to_sun[2]))))
+    if elevation < 0:
+        raise s.error("kind", f"the Hosek–Wilkie sky is defined only for the sun above the horizon; "
+                              f"lights[0].to_light is {elevation:.2f}° below it")
+    resample = None if wavelengths is None else jnp.asarray(spectral_resampling(wavelengths), s.dtype)
+    return HosekWilkieSky(turbidity=jnp.asarray(turbidity, s.dtype), albedo=jnp.asarray(albedo, s.dtype),
+                          scale=jnp.asarray(scale, s.dtype), spectral_to_channels=resample)
+
+
 def parse_render_options(s: Section) -> RenderOptions:
     samples = s.number("samples", 64, lo=1, hi=65536, integer=True)
     scattering = s.choice("scattering", SCATTERING_MODES, "single")
@@ -284,10 +305,12 @@ def parse_scene(document: dict, dtype=jnp.float32) -> Scene:
     lights = []
     for s in root.items("lights", min_length=1):
         lights.append(_light(s, ch))
+    sky_section = root.section("sky", None, nullable=True)
+    sky = None if sky_section is None else _sky(sky_section, lights, wavelengths)
     root.finish()
     to_rgb = None if wavelengths is None else jnp.asarray(spectral.spectral_to_linear_srgb(wavelengths), dtype)
     return Scene(camera=camera, media=tuple(media), lights=tuple(lights), options=options,
-                 channels_to_rgb=to_rgb, document=root.normalised)
+                 channels_to_rgb=to_rgb, sky=sky, document=root.normalised)
 
 
 def read_scene_document(path: str | os.PathLike) -> dict:
