@@ -10,25 +10,21 @@ one line on stderr naming the file or key and exits with status 2; RESULT.json i
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 import time
 
 import numpy as np
 
+from scatter_jax._command_line import ArgumentParser, run_main
 from scatter_jax._schema import SceneError
 
-EXIT_BAD_INPUT = 2
 
 
-class _ArgumentParser(argparse.ArgumentParser):
-    def error(self, message):
-        raise SceneError(f"{self.prog}: {message}")
 
 
 def _parser():
-    p = _ArgumentParser(prog="scatter-fit", description="Fit a scene's β, g, ρ to target images.")
+    p = ArgumentParser(prog="scatter-fit", description="Fit a scene's β, g, ρ to target images.")
     p.add_argument("--scene", action="append", required=True, help="scene file (repeat with --target)")
     p.add_argument("--target", action="append", required=True,
                    help="target image (.exr, .png) or hosek:turbidity=T,albedo=A")
@@ -193,18 +189,7 @@ def _write_residual_png(path, view, result, free):
 
 
 def main(argv=None) -> None:
-    try:
-        code = run(argv)
-    except SceneError as e:
-        print(f"error: {e}", file=sys.stderr)
-        code = EXIT_BAD_INPUT
-    except (ValueError, OSError) as e:
-        print(f"error: {str(e).splitlines()[0]}", file=sys.stderr)
-        code = EXIT_BAD_INPUT
-    except KeyboardInterrupt:
-        print("interrupted: no result written", file=sys.stderr)
-        code = 130
-    sys.exit(code)
+    run_main(run, argv)
 
 
 if __name__ == "__main__":

@@ -6,24 +6,20 @@ line on stderr naming the file or key and exits with status 2, with no traceback
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 import time
 
+from ._command_line import ArgumentParser, run_main
 from ._schema import SceneError, set_key_path
 from .scene import parse_scene, read_scene_document
 
-EXIT_BAD_INPUT = 2
 
 
-class _ArgumentParser(argparse.ArgumentParser):
-    def error(self, message):  # argparse's own errors, as one line with status 2
-        raise SceneError(f"{self.prog}: {message}")
 
 
 def _parser():
-    p = _ArgumentParser(prog="scatter-render", description="Render a scatter_jax scene file.")
+    p = ArgumentParser(prog="scatter-render", description="Render a scatter_jax scene file.")
     p.add_argument("scene", help="scene file (JSON)")
     p.add_argument("-o", "--output", help="output EXR (R, G, B radiance; A view transmittance; Z depth in m)")
     p.add_argument("--png", help="also write a tone-mapped sRGB preview here")
@@ -104,15 +100,7 @@ def run(argv=None) -> int:
 
 
 def main(argv=None) -> None:
-    try:
-        code = run(argv)
-    except SceneError as e:
-        print(f"error: {e}", file=sys.stderr)
-        code = EXIT_BAD_INPUT
-    except (ValueError, OSError) as e:  # image writing, file system
-        print(f"error: {e}".splitlines()[0], file=sys.stderr)
-        code = EXIT_BAD_INPUT
-    sys.exit(code)
+    run_main(run, argv)
 
 
 if __name__ == "__main__":
