@@ -6,6 +6,7 @@ After Guo, Ren, Zhao and Tang, "Efficient Simulation of Light Scattering Effects
 from importlib.metadata import PackageNotFoundError, version
 
 from ._schema import SceneError as SceneError
+from .batch import render_batch as render_batch
 from .render import render as render
 from .render import render_layers as render_layers
 from .render import trace_count as trace_count
