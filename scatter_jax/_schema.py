@@ -111,6 +111,13 @@ class Section:
         self.normalised[key] = value if _is_number(value) else out
         return out
 
+    def boolean(self, key, default=REQUIRED):
+        value = self.raw(key, default)
+        if not isinstance(value, bool):
+            raise self.error(key, f"expected true or false, got {describe(value)}")
+        self.normalised[key] = value
+        return value
+
     def choice(self, key, choices, default=REQUIRED):
         value = self.raw(key, default)
         if not isinstance(value, str):

@@ -43,17 +43,24 @@ def light_transmittance(media, position, to_light):
     return jnp.where(blocked, 0.0, jnp.exp(-optical_depth))
 
 
-def _segment_boundaries(media, origin, direction, t_near, t_end, samples):
-    """Sorted boundaries of all media's segments: (K·(samples + 1),)."""
+def _segment_boundaries(media, origin, direction, t_near, t_end, samples, clip_to_media=True):
+    """Sorted boundaries of all media's segments: (K·(samples + 1),).
+
+    `clip_to_media=False` marches every medium over the whole near–far range instead (the paper's baseline
+    before its interval reduction, sec. III.C; for benchmarks).
+    """
     fractions = jnp.linspace(0.0, 1.0, samples + 1, dtype=origin.dtype)
     pieces = []
     for medium in media:
-        t0, t1 = medium.view_interval(origin, direction)
-        t0 = jnp.maximum(t0, t_near)
-        t1 = jnp.minimum(t1, t_end)
-        t1 = jnp.where(t1 > t0, t1, t0)  # an empty interval collapses to zero-length segments
-        t0 = jnp.where(jnp.isfinite(t0), t0, t_near)
-        t1 = jnp.where(jnp.isfinite(t1), t1, t0)
+        if clip_to_media:
+            t0, t1 = medium.view_interval(origin, direction)
+        else:
+            t0, t1 = t_near, t_end
+        # Clip both ends into [t_near, t_end]: an interval that is empty or lies beyond the end collapses to
+        # zero-length segments inside the marched range (left past t_end, the merged partition would march the
+        # other media beyond the ground or the far plane up to it).
+        t0 = jnp.minimum(jnp.maximum(t0, t_near), t_end)
+        t1 = jnp.minimum(jnp.maximum(t1, t0), t_end)
         if medium.sample_spacing == "dense_low":
             # Crowd samples quadratically toward the lower (denser) end of the interval.
             descending = medium.altitude(origin + t1 * direction) < medium.altitude(origin + t0 * direction)
@@ -66,7 +73,7 @@ def _segment_boundaries(media, origin, direction, t_near, t_end, samples):
     return jnp.sort(jnp.concatenate(pieces))
 
 
-def march_ray(media, lights, origin, direction, t_near, t_far, jitter, samples, sky=None):
+def march_ray(media, lights, origin, direction, t_near, t_far, jitter, samples, sky=None, clip_to_media=True):
     """Single-scattered radiance along one ray.
 
     **Arguments:** `media`, `lights`: tuples of prepared media and lights; `origin`, `direction` (3,), unit
@@ -81,7 +88,7 @@ def march_ray(media, lights, origin, direction, t_near, t_far, jitter, samples, 
     for medium in media:
         t_ground = jnp.minimum(t_ground, medium.ground_distance(origin, direction))
     t_end = jnp.minimum(jnp.minimum(t_far, t_ground), t_near + MAX_RAY_LENGTH_M)
-    boundaries = _segment_boundaries(media, origin, direction, t_near, t_end, samples)
+    boundaries = _segment_boundaries(media, origin, direction, t_near, t_end, samples, clip_to_media)
 
     # The phase of each (light, medium component) is constant along the ray for directional lights.
     weights = []

@@ -57,7 +57,7 @@ def _render_layers(scene: Scene):
     def one_ray(ray):
         direction, t_near, t_far, offset = ray
         return march_ray(media, scene.lights, camera.position, direction, t_near, t_far, offset,
-                         options.samples, sky)
+                         options.samples, sky, options.interval_clipping)
 
     rays = (directions.reshape(-1, 3), near.reshape(-1), far.reshape(-1), jitter.reshape(-1))
     radiance, transmittance, depth = jax.lax.map(one_ray, rays, batch_size=options.chunk_rays)

@@ -61,6 +61,7 @@ class RenderOptions:
     seed: int = 0
     spectral_wavelengths: int = 0  # 0: RGB mode
     chunk_rays: int = 16384
+    interval_clipping: bool = True  # False: march each medium over the whole near–far range (benchmarks)
 
 
 class Scene(eqx.Module):
@@ -275,9 +276,11 @@ def parse_render_options(s: Section) -> RenderOptions:
         wavelengths = sp.number("wavelengths", 16, lo=3, hi=256, integer=True)
         sp.finish()
     chunk = s.number("chunk_rays", 16384, lo=1, integer=True)
+    clipping = s.boolean("interval_clipping", True)
     s.finish()
     return RenderOptions(samples=samples, scattering=scattering, supersample=supersample, jitter=jitter,
-                         seed=seed, spectral_wavelengths=wavelengths, chunk_rays=chunk)
+                         seed=seed, spectral_wavelengths=wavelengths, chunk_rays=chunk,
+                         interval_clipping=clipping)
 
 
 _MEDIUM_PARSERS = {"box_fog": _box_fog, "height_fog": _height_fog, "earth_atmosphere": _earth_atmosphere}

@@ -39,7 +39,6 @@ from __future__ import annotations
 
 import operator
 
-import colour
 import numpy as np
 from numpy.typing import ArrayLike
 
@@ -127,6 +126,8 @@ def spectral_to_linear_srgb(wavelengths_nm: ArrayLike) -> np.ndarray:
     wl = _as_wavelengths(wavelengths_nm)
     n = wl.shape[0]
     d_lambda = (LAMBDA_MAX_NM - LAMBDA_MIN_NM) / n
+
+    import colour  # only the spectral mode needs colour-science: the RGB render path runs without it
 
     cmfs = colour.MSDS_CMFS[_CMFS_NAME].copy()
     xyz_bar = np.asarray(cmfs[wl], dtype=np.float64).reshape(n, 3)
@@ -276,6 +277,8 @@ def solar_spectral_irradiance(wavelengths_nm: ArrayLike) -> np.ndarray:
     Array of the same shape as `wavelengths_nm`.
     """
     wl = _as_wavelengths(wavelengths_nm)
+    import colour
+
     radiance_per_m = np.asarray(
         colour.colorimetry.planck_law(wl * 1.0e-9, _SOLAR_TEMPERATURE_K), dtype=np.float64
     ).reshape(wl.shape)  # W sr⁻¹ m⁻² m⁻¹
