@@ -14,14 +14,11 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
+from . import noise
 from .march import march_ray
 from .scene import Scene, with_render_options
 
 _traces = 0
-
-# Ordered dither (Bayer 1973), 4×4: thresholds (k + 0.5)/16.
-_BAYER_4 = ((0, 8, 2, 10), (12, 4, 14, 6), (3, 11, 1, 9), (15, 7, 13, 5))
-
 
 def trace_count() -> int:
     """How many times the render has been traced (compiled) in this process."""
@@ -32,14 +29,11 @@ def _jitter_offsets(options, height, width, dtype):
     """Where in each segment a pixel evaluates its source: 0.5 (centre) or a per-pixel offset in [0, 1).
 
     The paper's jitter (sec. III.D) shifts a pixel's sample positions by less than one step; it turns the
-    banding of few samples into noise. The same offset serves all of a pixel's sub-pixel rays.
+    banding of few samples into noise. The same offset serves all of a pixel's sub-pixel rays. The texture
+    depends only on static options, so it is a constant of the compiled render.
     """
-    if options.jitter == "none":
-        return jnp.full((height, width), 0.5, dtype)
-    if options.jitter == "white":
-        return jax.random.uniform(jax.random.key(options.seed), (height, width), dtype)
-    bayer = (jnp.asarray(_BAYER_4, dtype) + 0.5) / 16.0
-    return jnp.tile(bayer, (height // 4 + 1, width // 4 + 1))[:height, :width]
+    texture = noise.jitter_texture(options.jitter, height, width, options.seed, options.frame)
+    return jnp.asarray(texture, dtype)
 
 
 @eqx.filter_jit

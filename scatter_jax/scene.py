@@ -43,7 +43,7 @@ EARTH_OZONE_WIDTH_M = 30e3
 EARTH_GROUND_ALBEDO = 0.1
 
 SCATTERING_MODES = ("single",)  # "multiple" arrives with the multiple-scattering work
-JITTER_MODES = ("none", "white", "bayer")
+JITTER_MODES = ("none", "bayer", "white", "blue")
 CAMERA_KINDS = ("pinhole", "fisheye", "equirectangular")
 MEDIUM_KINDS = ("box_fog", "height_fog", "earth_atmosphere")
 LIGHT_KINDS = ("directional",)
@@ -59,6 +59,7 @@ class RenderOptions:
     supersample: int = 1
     jitter: str = "none"
     seed: int = 0
+    frame: int = 0  # shifts blue-noise and white jitter between the frames of a sequence
     spectral_wavelengths: int = 0  # 0: RGB mode
     chunk_rays: int = 16384
     interval_clipping: bool = True  # False: march each medium over the whole near–far range (benchmarks)
@@ -270,6 +271,7 @@ def parse_render_options(s: Section) -> RenderOptions:
     supersample = s.number("supersample", 1, lo=1, hi=32, integer=True)
     jitter = s.choice("jitter", JITTER_MODES, "none")
     seed = s.number("seed", 0, lo=0, integer=True)
+    frame = s.number("frame", 0, lo=0, integer=True)
     sp = s.section("spectral", None, nullable=True)
     wavelengths = 0
     if sp is not None:
@@ -279,7 +281,7 @@ def parse_render_options(s: Section) -> RenderOptions:
     clipping = s.boolean("interval_clipping", True)
     s.finish()
     return RenderOptions(samples=samples, scattering=scattering, supersample=supersample, jitter=jitter,
-                         seed=seed, spectral_wavelengths=wavelengths, chunk_rays=chunk,
+                         seed=seed, frame=frame, spectral_wavelengths=wavelengths, chunk_rays=chunk,
                          interval_clipping=clipping)
 
 

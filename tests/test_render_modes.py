@@ -52,7 +52,7 @@ def test_wide_cameras(kind, extra):
 
 def test_jitter_changes_samples_not_the_mean():
     plain = np.asarray(sj.render(sj.load_scene(BOX), samples=8))
-    for mode in ("white", "bayer"):
+    for mode in ("white", "bayer", "blue"):
         jittered = np.asarray(sj.render(sj.load_scene(BOX), samples=8, jitter=mode))
         assert not np.allclose(jittered, plain)
         assert abs(jittered.mean() / plain.mean() - 1) < 0.02
@@ -71,3 +71,31 @@ def test_sun_disk_radiance():
     image = np.asarray(sj.render(sj.load_scene(document, dtype=jnp.float64)))
     expected = 1.0 / (2 * math.pi * (1 - math.cos(math.radians(5.0))))
     np.testing.assert_allclose(image, expected, rtol=1e-9)
+
+
+def test_blue_noise_has_little_low_frequency_energy():
+    from scatter_jax import noise
+
+    def low_frequency_fraction(x):
+        power = np.abs(np.fft.fft2(x - x.mean())) ** 2
+        k = np.fft.fftfreq(x.shape[0])
+        radius = np.hypot(k[:, None], k[None, :])
+        return power[(radius > 0) & (radius < 0.15)].sum() / power.sum()
+
+    blue = noise.blue_noise()
+    assert blue.shape == (64, 64) and len(np.unique(blue)) == 64 * 64  # a permutation of the ranks
+    assert 0 < blue.min() and blue.max() < 1
+    white = np.random.default_rng(0).random((64, 64))
+    assert low_frequency_fraction(blue) < 0.01 * low_frequency_fraction(white)
+    np.testing.assert_array_equal(noise.void_and_cluster(), blue)  # deterministic: the cache is reproducible
+
+
+def test_jitter_offsets_stay_below_one_step_and_frames_shift():
+    from scatter_jax import noise
+
+    for kind in ("bayer", "white", "blue"):
+        texture = noise.jitter_texture(kind, 37, 70, seed=1, frame=3)
+        assert texture.shape == (37, 70) and texture.min() >= 0 and texture.max() < 1
+    first = noise.jitter_texture("blue", 8, 8, frame=0)
+    second = noise.jitter_texture("blue", 8, 8, frame=1)
+    np.testing.assert_allclose(np.mod(second - first, 1.0), noise.GOLDEN_RATIO_CONJUGATE, atol=1e-12)
