@@ -81,8 +81,10 @@ def march_ray(media, lights, origin, direction, t_near, t_far, jitter, samples, 
     evaluated, in [0, 1) (0.5 = the centre); `samples`: segments per medium (static); `sky`: a prepared sky
     seen by rays that leave the scene, lit by the first light, or None.
 
-    **Returns:** `(radiance (c,), transmittance (c,), depth)`: radiance (the input irradiance's units per sr),
-    the view transmittance to the end of the ray, and the distance to the ground (inf where none is hit).
+    **Returns:** `(in_scattered (c,), transmittance (c,), depth, attenuated_background (c,))`: the radiance
+    scattered into the ray (the input irradiance's units per sr), the view transmittance to the end of the
+    ray, the distance to the ground (inf where none is hit), and the background (ground, sky, the sun's
+    disk) times that transmittance; their sum is the ray's radiance. A blur treats the first part only.
     """
     t_ground = jnp.asarray(jnp.inf, origin.dtype)
     for medium in media:
@@ -147,6 +149,5 @@ def march_ray(media, lights, origin, direction, t_near, t_far, jitter, samples, 
         background = background + jnp.where(escapes, light.disk_radiance(direction), 0.0)
     if sky is not None:
         background = background + jnp.where(escapes, sky.radiance(direction, lights[0].to_light), 0.0)
-    radiance = radiance + transmittance * background
     depth = jnp.where(hits_ground, t_ground, jnp.inf)
-    return radiance, transmittance, depth
+    return radiance, transmittance, depth, transmittance * background

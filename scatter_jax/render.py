@@ -15,7 +15,8 @@ import jax
 import jax.numpy as jnp
 
 from . import noise
-from .march import march_ray
+from .blur import bilateral_blur
+from .march import MAX_RAY_LENGTH_M, march_ray
 from .scene import Scene, with_render_options
 
 _traces = 0
@@ -54,16 +55,23 @@ def _render_layers(scene: Scene):
                          options.samples, sky, options.interval_clipping)
 
     rays = (directions.reshape(-1, 3), near.reshape(-1), far.reshape(-1), jitter.reshape(-1))
-    radiance, transmittance, depth = jax.lax.map(one_ray, rays, batch_size=options.chunk_rays)
+    radiance, transmittance, depth, background = jax.lax.map(one_ray, rays, batch_size=options.chunk_rays)
     valid = valid.reshape(-1)
     radiance = jnp.where(valid[:, None], radiance, 0.0)
+    background = jnp.where(valid[:, None], background, 0.0)
     transmittance = jnp.where(valid[:, None], transmittance, 0.0)
     depth = jnp.where(valid, depth, jnp.inf)
 
     channels = radiance.shape[-1]
     radiance = radiance.reshape(height, width, subsamples, channels).mean(axis=2)
+    background = background.reshape(height, width, subsamples, channels).mean(axis=2)
     transmittance = transmittance.reshape(height, width, subsamples, channels).mean(axis=(2, 3))
     depth = depth.reshape(height, width, subsamples).min(axis=2)
+    if options.blur_sigma_px > 0:
+        # Rays that leave the scene count as one far depth (MAX_RAY_LENGTH_M) for the depth term.
+        guide = jnp.minimum(depth, MAX_RAY_LENGTH_M)
+        radiance = bilateral_blur(radiance, guide, options.blur_sigma_px, options.blur_depth_sigma_m)
+    radiance = radiance + background
     if scene.channels_to_rgb is not None:
         radiance = radiance @ scene.channels_to_rgb
     return {"radiance": radiance, "transmittance": transmittance, "depth": depth}

@@ -62,6 +62,8 @@ class RenderOptions:
     frame: int = 0  # shifts blue-noise and white jitter between the frames of a sequence
     spectral_wavelengths: int = 0  # 0: RGB mode
     chunk_rays: int = 16384
+    blur_sigma_px: float = 0.0  # 0: no blur
+    blur_depth_sigma_m: float = 1.0
     interval_clipping: bool = True  # False: march each medium over the whole near–far range (benchmarks)
 
 
@@ -279,10 +281,17 @@ def parse_render_options(s: Section) -> RenderOptions:
         sp.finish()
     chunk = s.number("chunk_rays", 16384, lo=1, integer=True)
     clipping = s.boolean("interval_clipping", True)
+    blur = s.section("blur", None, nullable=True)
+    blur_sigma, blur_depth_sigma = 0.0, 1.0
+    if blur is not None:
+        blur_sigma = blur.number("sigma", 1.0, lo=0.0, hi=32.0, lo_open=True)
+        blur_depth_sigma = blur.number("depth_sigma", 1.0, lo=0.0, lo_open=True)
+        blur.finish()
     s.finish()
     return RenderOptions(samples=samples, scattering=scattering, supersample=supersample, jitter=jitter,
                          seed=seed, frame=frame, spectral_wavelengths=wavelengths, chunk_rays=chunk,
-                         interval_clipping=clipping)
+                         interval_clipping=clipping, blur_sigma_px=blur_sigma,
+                         blur_depth_sigma_m=blur_depth_sigma)
 
 
 _MEDIUM_PARSERS = {"box_fog": _box_fog, "height_fog": _height_fog, "earth_atmosphere": _earth_atmosphere}
