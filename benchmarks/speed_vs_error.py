@@ -25,6 +25,8 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 REFERENCE_SAMPLES = 4096
+# (jitter, blur): plain segment centres; blue-noise jitter; blue-noise jitter with the bilateral blur.
+VARIANTS = (("none", None), ("blue", None), ("blue", {"sigma": 1.5, "depth_sigma": 5.0}))
 
 
 def scene_documents():
@@ -48,13 +50,14 @@ def worker(name, sample_counts, repeats):
     from fitting import relative_rmse
 
     document = scene_documents()[name]
-    reference = np.asarray(sj.render(sj.load_scene(document, dtype=jnp.float64), samples=REFERENCE_SAMPLES))
+    reference = np.asarray(sj.render(sj.load_scene(document, dtype=jnp.float64), samples=REFERENCE_SAMPLES,
+                                     chunk_rays=1024))  # small chunks: the reference does not set the peak RSS
     scene = sj.load_scene(document)  # float32, as users render
     rows = []
     for clipping in (True, False):
-        for jitter in ("none", "white"):
+        for jitter, blur in VARIANTS:
             for samples in sample_counts:
-                options = dict(samples=samples, jitter=jitter, interval_clipping=clipping)
+                options = dict(samples=samples, jitter=jitter, interval_clipping=clipping, blur=blur)
                 start = time.perf_counter()
                 image = sj.render(scene, **options).block_until_ready()
                 first = time.perf_counter() - start
@@ -64,7 +67,8 @@ def worker(name, sample_counts, repeats):
                     sj.render(scene, **options).block_until_ready()
                     times.append(time.perf_counter() - start)
                 median = statistics.median(times)
-                rows.append({"scene": name, "samples": samples, "jitter": jitter, "interval_clipping": clipping,
+                rows.append({"scene": name, "samples": samples, "jitter": jitter, "blur": blur is not None,
+                             "interval_clipping": clipping,
                              "scattering": "single", "time_s": median, "compile_s": max(first - median, 0.0),
                              "relative_rmse": float(relative_rmse(np.asarray(image, float), reference))})
                 print(json.dumps(rows[-1]), file=sys.stderr, flush=True)
@@ -115,10 +119,11 @@ def write_plot(results, path):
     for ax, name in zip(axes, names):
         rows = results["scenes"][name]["rows"]
         for clipping in (True, False):
-            for jitter, style in (("none", "-o"), ("white", "--s")):
-                sel = [r for r in rows if r["interval_clipping"] == clipping and r["jitter"] == jitter]
+            for (jitter, blur), style in zip(VARIANTS, ("-o", "--s", ":^")):
+                sel = [r for r in rows if r["interval_clipping"] == clipping and r["jitter"] == jitter
+                       and r["blur"] == (blur is not None)]
                 ax.loglog([1e3 * r["time_s"] for r in sel], [100 * r["relative_rmse"] for r in sel], style,
-                          label=f"clip {'on' if clipping else 'off'}, jitter {jitter}")
+                          label=f"clip {'on' if clipping else 'off'}, jitter {jitter}{' + blur' if blur else ''}")
                 for r in sel:
                     ax.annotate(str(r["samples"]), (1e3 * r["time_s"], 100 * r["relative_rmse"]), fontsize=6)
         ax.set_title(name)
@@ -136,12 +141,33 @@ def table(results):
              f"relative RMSE against float64 at {results['reference_samples']} samples.", ""]
     for name, scene in results["scenes"].items():
         lines += [f"**{name}** (peak RSS {scene['peak_rss_gib']:.2f} GiB)", "",
-                  "| samples | clipping | jitter | time (ms) | compile (s) | rel. RMSE (%) |", "|---|---|---|---|---|---|"]
+                  "| samples | clipping | jitter | blur | time (ms) | compile (s) | rel. RMSE (%) |",
+                  "|---|---|---|---|---|---|---|"]
         for r in scene["rows"]:
             lines.append(f"| {r['samples']} | {'on' if r['interval_clipping'] else 'off'} | {r['jitter']} | "
+                         f"{'yes' if r['blur'] else 'no'} | "
                          f"{1e3 * r['time_s']:.1f} | {r['compile_s']:.1f} | {100 * r['relative_rmse']:.3f} |")
         lines.append("")
+        claim = paper_claim(scene["rows"])
+        if claim:
+            lines += [claim, ""]
     return "\n".join(lines)
+
+
+def paper_claim(rows):
+    """The paper's claim (Table I): 64 samples with blur match 256 without, faster."""
+    def pick(samples, jitter, blur):
+        for r in rows:
+            if (r["samples"], r["jitter"], r["blur"], r["interval_clipping"]) == (samples, jitter, blur, True):
+                return r
+    blurred, plain = pick(64, "blue", True), pick(256, "none", False)
+    if not (blurred and plain):
+        return None
+    holds = blurred["relative_rmse"] <= plain["relative_rmse"] and blurred["time_s"] < plain["time_s"]
+    return (f"Paper's claim (64 samples + blur ≈ 256 without, faster): 64 + blue jitter + blur "
+            f"{100 * blurred['relative_rmse']:.3f}% in {1e3 * blurred['time_s']:.1f} ms; 256 plain "
+            f"{100 * plain['relative_rmse']:.3f}% in {1e3 * plain['time_s']:.1f} ms: "
+            f"{'holds' if holds else 'does not hold'} here.")
 
 
 if __name__ == "__main__":
