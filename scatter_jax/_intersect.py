@@ -62,3 +62,67 @@ def altitude_above_planet(position, planet_radius):
     x, y, z = position[0], position[1], position[2]
     radius = jnp.sqrt(x * x + y * y + (z + planet_radius) ** 2)
     return (x * x + y * y + z * z + 2.0 * z * planet_radius) / (radius + planet_radius), radius
+
+
+def _stable_quadratic_roots(a, b, c):
+    """Real roots of a t² + b t + c (sorted; NaN-free): `(t_low, t_high, has_roots)`.
+
+    Uses q = −(b + sign(b)√disc)/2, t = q/a and c/q (no cancellation); for a ≈ 0 the single root −c/b.
+    """
+    disc = b * b - 4.0 * a * c
+    has = disc >= 0
+    q = -0.5 * (b + jnp.where(b < 0, -1.0, 1.0) * safe_sqrt(disc))
+    linear = jnp.abs(a) < 1e-12 * (jnp.abs(b) + jnp.abs(c) + 1e-30)
+    q_safe = jnp.where(jnp.abs(q) > 0, q, 1.0)
+    r1 = jnp.where(linear, -c * safe_reciprocal(b), q / jnp.where(linear, 1.0, a))
+    r2 = jnp.where(linear, r1, jnp.where(jnp.abs(q) > 0, c / q_safe, r1))
+    return jnp.minimum(r1, r2), jnp.maximum(r1, r2), has & (~linear | (jnp.abs(b) > 0))
+
+
+def ray_sphere(origin, direction, centre, radius):
+    """Interval of a ray inside a sphere (the paper's Eq. 17–19 in a stable form: the discriminant is
+    r² − |oc − (oc·d) d|², the squared distance from the centre to the ray subtracted without cancellation)."""
+    oc = origin - centre
+    b = jnp.dot(oc, direction)
+    closest = oc - b * direction
+    disc = radius * radius - jnp.dot(closest, closest)
+    hit = disc > 0
+    half = safe_sqrt(disc)
+    return jnp.where(hit, -b - half, jnp.inf), jnp.where(hit, -b + half, -jnp.inf)
+
+
+def ray_cone(origin, direction, apex, axis, cos_half_angle, height):
+    """Interval of a ray inside a finite cone: apex `apex`, unit `axis`, half-angle θ < 90° and height h
+    along the axis (points x with 0 ≤ (x − apex)·axis ≤ h and (x − apex)·axis ≥ |x − apex| cos θ; the
+    paper's Eq. 20–22 and its 0 ≤ |VA| cos θ ≤ h).
+
+    The finite cone is convex, so the ray meets it in one interval whose ends lie on its surface or on the
+    planes that bound it: the candidates are the roots of the double cone's quadratic and the two plane
+    crossings, and the interval runs between the extreme candidates that lie in the solid. This covers both
+    nappes (the far one fails the axis test), a camera inside, and rays parallel to the surface (a ≈ 0).
+    """
+    co = origin - apex
+    dn = jnp.dot(direction, axis)
+    cn = jnp.dot(co, axis)
+    cos2 = cos_half_angle * cos_half_angle
+    a = dn * dn - cos2
+    b = 2.0 * (dn * cn - jnp.dot(direction, co) * cos2)
+    c = cn * cn - jnp.dot(co, co) * cos2
+    r_low, r_high, has_roots = _stable_quadratic_roots(a, b, c)
+    inv_dn = safe_reciprocal(dn)
+    p_a, p_b = (0.0 - cn) * inv_dn, (height - cn) * inv_dn
+    candidates = jnp.stack([r_low, r_high, p_a, p_b])
+    valid = jnp.stack([has_roots, has_roots, jnp.abs(dn) > 0, jnp.abs(dn) > 0])
+    if_inside = []
+    for k in range(4):
+        t = jnp.where(valid[k] & jnp.isfinite(candidates[k]), candidates[k], 0.0)
+        x = co + t * direction
+        along = jnp.dot(x, axis)
+        scale = jnp.maximum(jnp.dot(x, x), height * height) * 1e-6 + 1e-12
+        inside = ((along >= -1e-6 * height) & (along <= height * (1 + 1e-6))
+                  & (along * along - jnp.dot(x, x) * cos2 >= -scale) & (along >= 0))
+        if_inside.append(valid[k] & inside & jnp.isfinite(candidates[k]))
+    inside = jnp.stack(if_inside)
+    t_enter = jnp.min(jnp.where(inside, candidates, jnp.inf))
+    t_exit = jnp.max(jnp.where(inside, candidates, -jnp.inf))
+    return t_enter, t_exit

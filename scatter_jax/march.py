@@ -20,6 +20,8 @@ import math
 import jax
 import jax.numpy as jnp
 
+from .lights import equiangular_fractions
+
 # Media unbounded along a ray (height fog, plane-parallel atmosphere at the horizon) end this far from the
 # camera unless `camera.far` says otherwise; beyond it a near-ground path's optical depth exceeds 10.
 MAX_RAY_LENGTH_M = 2.0e6
@@ -32,19 +34,46 @@ def _phi(y):
     return jnp.where(small, 1.0 - 0.5 * y + y * y / 6.0, -jnp.expm1(-y_safe) / y_safe)
 
 
-def light_transmittance(media, position, to_light):
-    """T (c,) from `position` toward a directional light through every medium; 0 in the planet's shadow."""
+def light_transmittance(media, position, to_light, distance=None):
+    """T (c,) from `position` toward a light through every medium: to infinity for a directional light
+    (`distance` None; 0 in the planet's shadow), over `distance` metres for a point or spot light."""
     optical_depth = 0.0
     blocked = jnp.asarray(False)
     for medium in media:
-        for (beta, absorption, _), column in zip(medium.components(), medium.columns_toward(position, to_light)):
+        if distance is None:
+            columns = medium.columns_toward(position, to_light)
+            blocked = blocked | medium.blocks_light(position, to_light)
+        else:
+            columns = medium.columns_between(position, to_light, distance)
+        for (beta, absorption, _), column in zip(medium.components(), columns):
             optical_depth = optical_depth + (beta + absorption) * column
-        blocked = blocked | medium.blocks_light(position, to_light)
     return jnp.where(blocked, 0.0, jnp.exp(-optical_depth))
 
 
-def _segment_boundaries(media, origin, direction, t_near, t_end, samples, clip_to_media=True):
-    """Sorted boundaries of all media's segments: (K·(samples + 1),).
+def _light_source(media, densities, light, position, direction, directional_weights):
+    """Σ_c β_c ρ_c p_c(cos θ) · E · T_light at one point, for one light."""
+    if light.positional:
+        to_light, irradiance, distance = light.arriving(position)
+        cos_theta = jnp.dot(direction, to_light)
+        transmittance = light_transmittance(media, position, to_light, distance)
+        weights = [tuple(None if phase is None else beta * phase(cos_theta) for beta, _, phase in m.components())
+                   for m in media]
+    else:
+        to_light, irradiance = light.to_light, light.irradiance
+        transmittance = light_transmittance(media, position, to_light)
+        weights = directional_weights
+    scattered = 0.0
+    for rho, component_weights in zip(densities, weights):
+        for density, weight in zip(rho, component_weights):
+            if weight is not None:
+                scattered = scattered + weight * density
+    return irradiance * transmittance * scattered
+
+
+def _segment_boundaries(media, lights, origin, direction, t_near, t_end, samples, clip_to_media=True):
+    """Sorted boundaries of all media's and positional lights' segments: ((K + P)·(samples + 1),).
+
+    Each point or spot light's chord is split equiangularly as seen from the light.
 
     `clip_to_media=False` marches every medium over the whole near–far range instead (the paper's baseline
     before its interval reduction, sec. III.C; for benchmarks).
@@ -68,6 +97,12 @@ def _segment_boundaries(media, origin, direction, t_near, t_end, samples, clip_t
         else:
             warped = fractions
         pieces.append(t0 + (t1 - t0) * warped)
+    for light in lights:
+        if light.positional:
+            t0, t1 = light.interval(origin, direction) if clip_to_media else (t_near, t_end)
+            t0 = jnp.minimum(jnp.maximum(t0, t_near), t_end)
+            t1 = jnp.minimum(jnp.maximum(t1, t0), t_end)
+            pieces.append(equiangular_fractions(origin, direction, light.centre(), t0, t1, fractions))
     if len(pieces) == 1:
         return pieces[0]
     return jnp.sort(jnp.concatenate(pieces))
@@ -90,19 +125,19 @@ def march_ray(media, lights, origin, direction, t_near, t_far, jitter, samples, 
     for medium in media:
         t_ground = jnp.minimum(t_ground, medium.ground_distance(origin, direction))
     t_end = jnp.minimum(jnp.minimum(t_far, t_ground), t_near + MAX_RAY_LENGTH_M)
-    boundaries = _segment_boundaries(media, origin, direction, t_near, t_end, samples, clip_to_media)
+    boundaries = _segment_boundaries(media, lights, origin, direction, t_near, t_end, samples, clip_to_media)
 
     # The phase of each (light, medium component) is constant along the ray for directional lights.
     weights = []
     for light in lights:
+        if light.positional:
+            weights.append(None)
+            continue
         cos_theta = jnp.dot(direction, light.to_light)
-        per_light = []
-        for medium in media:
-            per_light.append(tuple(None if phase is None else beta * phase(cos_theta)
-                                   for beta, _, phase in medium.components()))
-        weights.append(per_light)
+        weights.append([tuple(None if phase is None else beta * phase(cos_theta) for beta, _, phase in m.components())
+                        for m in media])
 
-    channels = lights[0].irradiance.shape[0] if lights else media[0].components()[0][0].shape[0]
+    channels = media[0].components()[0][0].shape[0]
     dtype = origin.dtype
 
     def step(carry, segment):
@@ -118,13 +153,8 @@ def march_ray(media, lights, origin, direction, t_near, t_far, jitter, samples, 
             for (beta, absorption, _), density in zip(medium.components(), rho):
                 extinction = extinction + (beta + absorption) * density
         source = jnp.zeros((channels,), dtype)
-        for light, per_light in zip(lights, weights):
-            scattered = jnp.zeros((channels,), dtype)
-            for rho, component_weights in zip(densities, per_light):
-                for density, weight in zip(rho, component_weights):
-                    if weight is not None:
-                        scattered = scattered + weight * density
-            source = source + light.irradiance * light_transmittance(media, position, light.to_light) * scattered
+        for light, directional_weights in zip(lights, weights):
+            source = source + _light_source(media, densities, light, position, direction, directional_weights)
         optical_depth = extinction * length
         radiance = radiance + transmittance * source * length * _phi(optical_depth)
         transmittance = transmittance * jnp.exp(-optical_depth)
@@ -141,12 +171,15 @@ def march_ray(media, lights, origin, direction, t_near, t_far, jitter, samples, 
             normal = medium.ground_normal(point)
             irradiance = jnp.zeros((channels,), dtype)
             for light in lights:
-                cosine = jnp.maximum(jnp.dot(normal, light.to_light), 0.0)
-                irradiance = irradiance + light.irradiance * cosine * light_transmittance(media, point, light.to_light)
+                to_light, arriving, distance = light.arriving(point)
+                cosine = jnp.maximum(jnp.dot(normal, to_light), 0.0)
+                transmittance_in = light_transmittance(media, point, to_light, distance if light.positional else None)
+                irradiance = irradiance + arriving * cosine * transmittance_in
             background = background + jnp.where(hits_ground, medium.ground_albedo / math.pi * irradiance, 0.0)
     escapes = ~jnp.isfinite(t_ground) & ~jnp.isfinite(t_far)
     for light in lights:
-        background = background + jnp.where(escapes, light.disk_radiance(direction), 0.0)
+        if not light.positional:
+            background = background + jnp.where(escapes, light.disk_radiance(direction), 0.0)
     if sky is not None:
         background = background + jnp.where(escapes, sky.radiance(direction, lights[0].to_light), 0.0)
     depth = jnp.where(hits_ground, t_ground, jnp.inf)

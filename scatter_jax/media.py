@@ -46,6 +46,14 @@ class Medium(eqx.Module):
         """Column density (m) of each component from `position` along unit `to_light` to infinity."""
         raise NotImplementedError
 
+    def columns_between(self, position, to_light, distance):
+        """Column densities (m) over the segment from `position` to `distance` along `to_light` (toward a
+        point or spot light). This default takes the density at the segment's middle: exact for a homogeneous
+        medium and accurate where the segment is short against the profile's scale height (a lamp in the
+        atmosphere); box and height fog override it with closed forms."""
+        middle = position + 0.5 * distance * to_light
+        return tuple(rho * distance for rho in self.densities(middle))
+
     def view_interval(self, origin, direction):
         raise NotImplementedError
 
@@ -84,15 +92,27 @@ class BoxFog(Medium):
         t_enter, t_exit = ray_box(position, to_light, self.box_min, self.box_max)
         return (self.rho * jnp.maximum(t_exit - jnp.maximum(t_enter, 0.0), 0.0),)
 
+    def columns_between(self, position, to_light, distance):
+        t_enter, t_exit = ray_box(position, to_light, self.box_min, self.box_max)
+        return (self.rho * jnp.maximum(jnp.minimum(t_exit, distance) - jnp.maximum(t_enter, 0.0), 0.0),)
+
     def view_interval(self, origin, direction):
         return ray_box(origin, direction, self.box_min, self.box_max)
 
 
 def _below_height(origin, direction, top_m):
     """The ray's interval where z ≤ top (one of its ends infinite)."""
-    t_top = (top_m - origin[2]) * safe_reciprocal(direction[2])
-    rising = direction[2] > 0
-    return jnp.where(rising, -jnp.inf, t_top), jnp.where(rising, t_top, jnp.inf)
+    dz = direction[2]
+    gap = top_m - origin[2]
+    # The distance to the plane takes its sign from the gap alone (gap/|d_z|, not gap/d_z): XLA may evaluate
+    # d_z slightly differently in each fusion (0 or ±1e-17 for a level ray), and a branch that saw d_z < 0
+    # with a distance that saw d_z = +0 emptied the interval of a ray inside the layer.
+    distance = gap * safe_reciprocal(jnp.abs(dz))
+    # A level ray (d_z = 0) is below the top along its whole length or nowhere.
+    below = gap >= 0
+    t_enter = jnp.where(dz > 0, -jnp.inf, jnp.where(dz < 0, -distance, jnp.where(below, -jnp.inf, jnp.inf)))
+    t_exit = jnp.where(dz > 0, distance, jnp.where((dz < 0) | below, jnp.inf, -jnp.inf))
+    return t_enter, t_exit
 
 
 class HeightFog(Medium):
@@ -132,6 +152,15 @@ class HeightFog(Medium):
         # Above the top, a horizontal or descending ray may still cross the layer: only a rising one is free.
         clear = (z >= self.top_m) & (to_light[2] >= 0)
         return (self.rho * jnp.where(clear, 0.0, column),)
+
+    def columns_between(self, position, to_light, distance):
+        z0 = position[2]
+        rise = distance * to_light[2]
+        slanted = jnp.abs(rise) > 1e-3 * self.scale_height_m
+        # ∫ profile ds = (K(z0) − K(z1))/l_z along a slant; a nearly level segment sees its middle's density.
+        slant = (self._column_above(z0) - self._column_above(z0 + rise)) / jnp.where(slanted, to_light[2], 1.0)
+        level = self._profile(z0 + 0.5 * rise) * distance
+        return (self.rho * jnp.where(slanted, slant, level),)
 
     def view_interval(self, origin, direction):
         return _below_height(origin, direction, self.top_m)
@@ -243,7 +272,8 @@ class EarthAtmosphere(Medium):
     def ground_distance(self, origin, direction):
         if self.plane_parallel:
             descending = (direction[2] < 0) & (origin[2] >= 0)
-            return jnp.where(descending, -origin[2] * safe_reciprocal(direction[2]), jnp.inf)
+            # z/|d_z|, not −z/d_z: its sign must not hang on d_z's (see `_below_height`).
+            return jnp.where(descending, origin[2] * safe_reciprocal(jnp.abs(direction[2])), jnp.inf)
         t_enter, t_exit, hit = ray_sphere_about_planet(origin, direction, self.planet_radius_m,
                                                        self.planet_radius_m)
         return jnp.where(hit & (t_exit > 0), jnp.maximum(t_enter, 0.0), jnp.inf)

@@ -22,7 +22,7 @@ import numpy as np
 from . import spectral
 from ._schema import REQUIRED, SceneError, Section, describe
 from .camera import Camera
-from .lights import SUN_IRRADIANCE_RGB, DirectionalLight
+from .lights import SUN_IRRADIANCE_RGB, DirectionalLight, PointLight, SpotLight
 from .media import BoxFog, EarthAtmosphere, HeightFog
 from .sky import HosekWilkieSky, spectral_resampling
 from .phase import (CORNETTE_SHANKS_G_RANGE, HG_G_RANGE, CornetteShanksPhase, HenyeyGreensteinPhase,
@@ -46,7 +46,7 @@ SCATTERING_MODES = ("single",)  # "multiple" arrives with the multiple-scatterin
 JITTER_MODES = ("none", "bayer", "white", "blue")
 CAMERA_KINDS = ("pinhole", "fisheye", "equirectangular")
 MEDIUM_KINDS = ("box_fog", "height_fog", "earth_atmosphere")
-LIGHT_KINDS = ("directional",)
+LIGHT_KINDS = ("directional", "point", "spot")
 PHASE_KINDS = ("isotropic", "rayleigh", "hg", "cornette_shanks")
 
 
@@ -232,8 +232,26 @@ def _camera(s: Section):
                   width=width, height=height, kind=kind)
 
 
+def _positional_light(s: Section, ch: _Channels, kind: str):
+    dt = s.dtype
+    position = jnp.asarray(s.vector3("position"), dt)
+    intensity = ch.from_rgb(s.colour("intensity"))
+    range_m = jnp.asarray(s.number("range", lo=0.0, lo_open=True), dt)
+    if kind == "point":
+        s.finish()
+        return PointLight(position=position, intensity=intensity, range_m=range_m)
+    axis = np.asarray(s.vector3("direction", nonzero=True))
+    half_angle = s.number("half_angle_deg", lo=0.0, hi=90.0, lo_open=True, hi_open=True)
+    s.finish()
+    return SpotLight(position=position, axis=jnp.asarray(axis / np.linalg.norm(axis), dt),
+                     cos_half_angle=jnp.asarray(math.cos(math.radians(half_angle)), dt), range_m=range_m,
+                     intensity=intensity)
+
+
 def _light(s: Section, ch: _Channels):
-    s.choice("kind", LIGHT_KINDS)
+    kind = s.choice("kind", LIGHT_KINDS)
+    if kind != "directional":
+        return _positional_light(s, ch, kind)
     to_light = np.asarray(s.vector3("to_light", nonzero=True))
     to_light = to_light / np.linalg.norm(to_light)
     if "irradiance" in s.data:
@@ -255,8 +273,8 @@ def _sky(s: Section, lights, wavelengths):
     albedo = s.number("albedo", 0.1, lo=0.0, hi=1.0)
     scale = s.number("scale", 1.0, lo=0.0)
     s.finish()
-    if not lights:
-        raise s.error("kind", "a Hosek–Wilkie sky is lit by the first directional light; the scene has none")
+    if not lights or not isinstance(lights[0], DirectionalLight):
+        raise s.error("kind", "a Hosek–Wilkie sky is lit by the sun: lights[0] must be a directional light")
     to_sun = np.asarray(lights[0].to_light, float)
     elevation = math.degrees(math.asin(max(-1.0, min(1.0, to_sun[2]))))
     if elevation < 0:
