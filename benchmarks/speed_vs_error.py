@@ -1,11 +1,11 @@
 """Speed against error: time per frame and relative RMSE against a converged float64 reference.
 
-For each scene — the default sky (earth atmosphere over a height fog), a box fog lit by the sun (the paper's
-Fig. 7a), and a thick box fog (optical thickness 10) — over sample counts, jitter on and off and interval
+For each scene — the default sky (earth atmosphere over a height fog), the paper's Fig. 7 box fogs lit by the
+sun, a point light and a spot light, and a thick box fog (optical thickness 10) — over sample counts, jitter on and off and interval
 clipping on and off: median time per frame of `--repeats` renders after compilation (compile time apart),
 the process's peak RSS for each scene (each scene runs in its own subprocess), and the relative RMSE against
-the same scene rendered in float64 with `REFERENCE_SAMPLES` samples. Point- and spot-light fogs and multiple
-scattering are added here when the renderer has them.
+the same scene rendered in float64 with `REFERENCE_SAMPLES` samples. Multiple scattering is added here when the
+renderer has it.
 
     python benchmarks/speed_vs_error.py [--quick] [--out benchmarks/results]
 
@@ -30,13 +30,21 @@ VARIANTS = (("none", None), ("blue", None), ("blue", {"sigma": 1.5, "depth_sigma
 
 
 def scene_documents():
-    default = json.loads((ROOT / "data/scenes/default.json").read_text())
-    default["camera"].update(width=160, height=90)
-    box = json.loads((ROOT / "data/scenes/box_fog.json").read_text())
-    box["camera"].update(width=96, height=72, far=400.0)  # a far plane for the unclipped baseline
-    thick = json.loads(json.dumps(box))
+    def load(name, width, height, **camera):
+        document = json.loads((ROOT / "data/scenes" / f"{name}.json").read_text())
+        document["camera"].update(width=width, height=height, **camera)
+        document.get("render", {}).pop("jitter", None)  # the variants below set jitter and blur
+        document.get("render", {}).pop("blur", None)
+        return document
+
+    thick = load("box_fog", 96, 72, far=400.0)
     thick["media"][0].update(beta=0.1, absorption=0.0)  # optical thickness 10 across the box
-    return {"default_sky": default, "box_fog_sun": box, "thick_fog": thick}
+    # far = 400 m gives the unclipped baseline (the whole near–far range) a finite range to march.
+    return {"default_sky": load("default", 160, 90),
+            "fig7a_directional": load("fig7a_directional", 96, 72, far=400.0),
+            "fig7b_point": load("fig7b_point", 96, 72, far=400.0),
+            "fig7c_spot": load("fig7c_spot", 96, 72, far=400.0),
+            "thick_fog": thick}
 
 
 def worker(name, sample_counts, repeats):
@@ -115,7 +123,7 @@ def write_plot(results, path):
     import matplotlib.pyplot as plt
 
     names = list(results["scenes"])
-    fig, axes = plt.subplots(1, len(names), figsize=(5 * len(names), 4))
+    fig, axes = plt.subplots(1, len(names), figsize=(4.2 * len(names), 4))
     for ax, name in zip(axes, names):
         rows = results["scenes"][name]["rows"]
         for clipping in (True, False):

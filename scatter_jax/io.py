@@ -339,10 +339,12 @@ def auto_exposure(radiance: ArrayLike, key: float = 0.18) -> float:
     r"""Exposure that maps the log-average luminance to `key` (Reinhard et al. 2002).
 
     With Rec. 709 luminance $L = 0.2126R + 0.7152G + 0.0722B$ over the finite
-    pixels, the log-average is $\bar L = \exp(\operatorname{mean}\log(\delta + L))$
-    and the exposure is $\text{key} / \bar L$. Negative luminances count as 0.
-    The small $\delta = 10^{-6} \max L$ keeps black pixels finite and makes the
-    result scale-invariant: `auto_exposure(c * x) == auto_exposure(x) / c`.
+    pixels brighter than $10^{-4} \max L$, the log-average is
+    $\bar L = \exp(\operatorname{mean}\log L)$ and the exposure is $\text{key} / \bar L$.
+    Leaving out the (nearly) black pixels — the empty space around a fog box,
+    the night around a lamp — keeps them from over-exposing what is lit; the
+    threshold relative to the maximum makes the result scale-invariant:
+    `auto_exposure(c * x) == auto_exposure(x) / c`.
 
     **Arguments:**
 
@@ -362,8 +364,8 @@ def auto_exposure(radiance: ArrayLike, key: float = 0.18) -> float:
     lum = np.maximum(lum, 0.0)
     if lum.size == 0 or not np.max(lum) > 0.0:
         return 1.0
-    delta = 1e-6 * float(np.max(lum))
-    log_average = float(np.exp(np.mean(np.log(delta + lum))))
+    lit = lum[lum > 1e-4 * float(np.max(lum))]
+    log_average = float(np.exp(np.mean(np.log(lit))))
     return float(key) / log_average
 
 
