@@ -6,3 +6,5 @@ from .fit import fit as fit
 from .fit import fit_views as fit_views
 from .residuals import relative_rmse as relative_rmse
 from .residuals import residuals as residuals
+from .uncertainty import LogPosterior as LogPosterior
+from .uncertainty import Noise as Noise
