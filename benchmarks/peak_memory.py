@@ -1,6 +1,9 @@
-"""Peak resident memory of one 1920×1080 render of the default scene at 256 samples (float32).
+"""Peak resident memory of one 1920×1080 render of the default scene at 256 samples (float32), and of its
+forward-mode Jacobian in β, g, ρ (the height fog's; `--jacobian`).
 
-Run as `/usr/bin/time -v python benchmarks/peak_memory.py` or read the ru_maxrss this script prints.
+    python benchmarks/peak_memory.py [WIDTH HEIGHT SAMPLES] [--jacobian]
+
+Prints one JSON line with the time (including compilation) and the process's peak RSS (ru_maxrss).
 """
 
 import json
@@ -9,16 +12,34 @@ import sys
 import time
 from pathlib import Path
 
+import jax
+import jax.numpy as jnp
+
 import scatter_jax as sj
+from scatter_jax import parameters as P
 
 ROOT = Path(__file__).resolve().parents[1]
-width, height, samples = (int(a) for a in (sys.argv[1:4] if len(sys.argv) > 3 else (1920, 1080, 256)))
+args = [a for a in sys.argv[1:] if not a.startswith("--")]
+jacobian = "--jacobian" in sys.argv
+width, height, samples = (int(a) for a in (args[:3] if len(args) >= 3 else (1920, 1080, 256)))
 document = json.loads((ROOT / "data/scenes/default.json").read_text())
 document["camera"].update(width=width, height=height)
 scene = sj.load_scene(document)
 start = time.perf_counter()
-image = sj.render(scene, samples=samples).block_until_ready()
+if jacobian:
+    names = ("beta", "g", "rho")
+    parameters = P.resolve(scene, names)
+    colours = P.colours(scene, parameters)
+    values = jnp.asarray([P.scalar_value(p, scene) for p in parameters], jnp.float32)
+
+    def image(v):
+        return sj.render(P.set_values(scene, parameters, [v[0], v[1], v[2]], colours), samples=samples)
+
+    out = jax.jit(jax.jacfwd(image))(values).block_until_ready()  # (H, W, 3, 3): forward mode, 3 tangents
+else:
+    out = sj.render(scene, samples=samples).block_until_ready()
 seconds = time.perf_counter() - start
 peak_gib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
-print(json.dumps({"width": width, "height": height, "samples": samples, "seconds_including_compile": seconds,
-                  "peak_rss_gib": peak_gib, "finite": bool(float(image.sum()) == float(image.sum()))}))
+print(json.dumps({"width": width, "height": height, "samples": samples, "jacobian": jacobian,
+                  "seconds_including_compile": seconds, "peak_rss_gib": peak_gib,
+                  "finite": bool(jnp.all(jnp.isfinite(out)))}))
