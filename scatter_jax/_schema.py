@@ -10,6 +10,8 @@ from __future__ import annotations
 import difflib
 import math
 import re
+
+import numpy as np
 from typing import Any
 
 
@@ -71,8 +73,13 @@ class Section:
                     raise self.error(key, f"expected an integer, got {describe(value)}")
         elif not _is_number(value):
             raise self.error(key, f"expected a number, got {describe(value)}")
-        if not math.isfinite(value):
+        try:
+            as_float = float(value)
+        except OverflowError:  # a JSON integer beyond any float
+            raise self.error(key, f"{describe(value)} is too large") from None
+        if not math.isfinite(as_float):
             raise self.error(key, f"{value} is not finite")
+        self._check_representable(key, as_float, strictly_positive=bool(lo_open and lo == 0))
         bad_lo = lo is not None and (value <= lo if lo_open else value < lo)
         bad_hi = hi is not None and (value >= hi if hi_open else value > hi)
         if bad_lo or bad_hi:
@@ -83,18 +90,30 @@ class Section:
             raise self.error(key, f"{describe(value)} is outside {left}{lo_text}, {hi_text}{right}")
         return value
 
+    def _check_representable(self, key, value: float, strictly_positive=False):
+        """Refuse numbers that the scene's arrays cannot hold: beyond the dtype's range (inf), or, for a
+        quantity that must be > 0 (a scale height, a range), so small that it flushes to 0 and divides by it."""
+        if self.dtype is None:
+            return
+        info = np.finfo(np.dtype(self.dtype))
+        if abs(value) > info.max:
+            raise self.error(key, f"{value:g} exceeds {info.dtype}'s range (render in float64)")
+        if strictly_positive and 0 < value < info.tiny:
+            raise self.error(key, f"{value:g} is below {info.dtype}'s smallest normal number")
+
     def vector3(self, key, default=REQUIRED, nonzero=False):
+        """A list of 3 numbers; `nonzero`: a direction, whose length must be well above 0."""
         value = self.raw(key, default)
         if not (isinstance(value, list) and len(value) == 3):
             raise self.error(key, f"expected a list of 3 numbers, got {describe(value)}")
         for i, x in enumerate(value):
             if not _is_number(x):
                 raise self.error(key, f"element {i} is {describe(x)}, expected a number")
-            if not math.isfinite(x):
-                raise self.error(key, f"element {i} is {x}, not finite")
-        if nonzero and all(x == 0 for x in value):
-            raise self.error(key, "must not be the zero vector")
+            self._check_number(f"{key}[{i}]", x, None, None, False, False, False, False)
         value = [float(x) for x in value]
+        if nonzero and not math.hypot(*value) > 1e-12:
+            raise self.error(key, "must not be the zero vector (its length is below 1e-12)"
+                             if any(value) else "must not be the zero vector")
         self.normalised[key] = value
         return value
 

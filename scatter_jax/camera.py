@@ -50,8 +50,11 @@ class Camera(eqx.Module):
         rows = jnp.arange(self.height, dtype=dtype)[:, None, None, None] + sub[None, None, :, None]
         cols = jnp.arange(self.width, dtype=dtype)[None, :, None, None] + sub[None, None, None, :]
         # Image-plane coordinates: x to the right, y up, both in [−1, 1] across the image.
-        x = 2.0 * cols / self.width - 1.0
-        y = 1.0 - 2.0 * rows / self.height
+        # (2c − W)/W, not 2c/W − 1: exactly 0 at the centre. XLA turns the division into a multiplication by
+        # 1/W in some fusions and not others, so 2c/W − 1 was 0 in one of the marcher's sign tests and 1e-16
+        # in the next, and the tests disagreed on a level ray (the middle row of a level camera came out black).
+        x = (2.0 * cols - self.width) / self.width
+        y = (self.height - 2.0 * rows) / self.height
         x, y = jnp.broadcast_arrays(x, y)
         x = x.reshape(self.height, self.width, k * k)
         y = y.reshape(self.height, self.width, k * k)

@@ -21,6 +21,13 @@ from .scene import Scene, with_render_options
 
 _traces = 0
 
+def default_chunk_rays() -> int:
+    """Rays marched at once when `render.chunk_rays` is 0: 1024 on a CPU, where a chunk's scan state must
+    stay in cache (measured 4× faster than 16384 for box fog on the 2-core CI machine,
+    benchmarks/baselines), 65536 on an accelerator, which needs wide batches to fill."""
+    return 1024 if jax.default_backend() == "cpu" else 65536
+
+
 def trace_count() -> int:
     """How many times the render has been traced (compiled) in this process."""
     return _traces
@@ -55,7 +62,8 @@ def _render_layers(scene: Scene):
                          options.samples, sky, options.interval_clipping)
 
     rays = (directions.reshape(-1, 3), near.reshape(-1), far.reshape(-1), jitter.reshape(-1))
-    radiance, transmittance, depth, background = jax.lax.map(one_ray, rays, batch_size=options.chunk_rays)
+    chunk = options.chunk_rays or default_chunk_rays()
+    radiance, transmittance, depth, background = jax.lax.map(one_ray, rays, batch_size=chunk)
     valid = valid.reshape(-1)
     radiance = jnp.where(valid[:, None], radiance, 0.0)
     background = jnp.where(valid[:, None], background, 0.0)

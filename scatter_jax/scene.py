@@ -61,7 +61,7 @@ class RenderOptions:
     seed: int = 0
     frame: int = 0  # shifts blue-noise and white jitter between the frames of a sequence
     spectral_wavelengths: int = 0  # 0: RGB mode
-    chunk_rays: int = 16384
+    chunk_rays: int = 0  # 0: automatic (render.default_chunk_rays)
     blur_sigma_px: float = 0.0  # 0: no blur
     blur_depth_sigma_m: float = 1.0
     interval_clipping: bool = True  # False: march each medium over the whole near–far range (benchmarks)
@@ -297,7 +297,7 @@ def parse_render_options(s: Section) -> RenderOptions:
     if sp is not None:
         wavelengths = sp.number("wavelengths", 16, lo=3, hi=256, integer=True)
         sp.finish()
-    chunk = s.number("chunk_rays", 16384, lo=1, integer=True)
+    chunk = s.number("chunk_rays", 0, lo=0, integer=True)
     clipping = s.boolean("interval_clipping", True)
     blur = s.section("blur", None, nullable=True)
     blur_sigma, blur_depth_sigma = 0.0, 1.0
