@@ -62,15 +62,11 @@ def parse_size(text):
 
 
 def machine_description():
-    cpu = platform.processor() or platform.machine()
-    try:
-        for line in open("/proc/cpuinfo"):
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return f"{cpu}, {os.cpu_count()} cores"
+    """The CPU's name and core count (the same description as benchmarks/render_times.py)."""
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+    from render_times import machine_description as describe
+
+    return describe().split(", JAX")[0]
 
 
 # ---------------------------------------------------------------------------------------------------------
