@@ -7,7 +7,6 @@ from importlib.metadata import PackageNotFoundError, version
 
 from ._schema import SceneError as SceneError
 from .batch import render_batch as render_batch
-from .pathtrace import pathtrace as pathtrace
 from .render import render as render
 from .render import render_layers as render_layers
 from .render import trace_count as trace_count
