@@ -14,6 +14,7 @@ the result says which, instead of quoting noise as error bars.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import time
 from dataclasses import dataclass, field
@@ -155,7 +156,11 @@ def fit_views(views: list[View], free=("beta", "g"), *, init: dict | None = None
             progress(step, float(loss_of(u, args)), dict(zip(free, values)))
 
     began = time.perf_counter()
-    outcome = solve(solver, residual_fn, u0, args, max_steps=max_steps, on_step=on_step, rtol=rtol)
+    # optimistix builds Levenberg–Marquardt's damping rows from Python floats: with 64-bit JAX on, they come out
+    # float64 beside a float32 problem and lineax refuses the mismatch. A float32 fit runs with x64 off.
+    precision = jax.enable_x64(False) if dtype == jnp.float32 else contextlib.nullcontext()
+    with precision:
+        outcome = solve(solver, residual_fn, u0, args, max_steps=max_steps, on_step=on_step, rtol=rtol)
     u = outcome.y
     residual = residual_fn(u, args)
     loss = float(0.5 * jnp.sum(residual ** 2))

@@ -77,8 +77,14 @@ def _lbfgsb(fn, y0, args, max_steps, on_step, rtol):
     return SolverOutcome(y, steps, False, f"stopped after max_steps={max_steps} without converging")
 
 
-def solve(name, residual_fn, y0, args, max_steps=100, on_step=None, rtol=1e-6, atol=1e-10) -> SolverOutcome:
-    """Minimise ½‖residual_fn(y, args)‖² from y0 with the named solver."""
+def solve(name, residual_fn, y0, args, max_steps=100, on_step=None, rtol=1e-6, atol=1e-6) -> SolverOutcome:
+    """Minimise ½‖residual_fn(y, args)‖² from y0 with the named solver.
+
+    Termination is optimistix's Cauchy test on each coordinate of the step and of the residual vector, with
+    `atol` absolute: the residuals here are relative to the target's RMS, so 1e-6 is well below any
+    target's noise. (An `atol` of 1e-10 could never pass in float32: pixels whose residual is near 0 kept the
+    test failing and the fit cycled between neighbouring float32 values until max_steps.)
+    """
     on_step = on_step or (lambda steps, y: None)
     if name == "lm":
         return _optimistix(optx.LevenbergMarquardt(rtol=rtol, atol=atol), residual_fn, y0, args, max_steps,

@@ -178,3 +178,14 @@ def test_cli_end_to_end_and_bad_targets(tmp_path, target):
     result = run("--target", small, "--fit", "beta", "--out", tmp_path / "resized.json", "--resize",
                  "--max-steps", "2", "--quiet")
     assert result.returncode == 0, result.stderr
+
+
+def test_float32_fit_converges_with_x64_on():
+    """A float32 scene and a float32 target (as read from an EXR), with 64-bit JAX on (as in this suite)."""
+    scene = sj.load_scene(BOX)  # float32
+    target = np.asarray(sj.render(scene), np.float32)
+    result = fitting.fit(scene, target, ("beta", "g"), init={"beta": 0.0045, "g": 0.1}, max_steps=60)
+    assert result.converged, result.message
+    assert result.steps < 40
+    assert result.params["beta"] == pytest.approx(0.015, rel=1e-3)
+    assert result.params["g"] == pytest.approx(0.55, abs=1e-3)
