@@ -30,12 +30,13 @@ point3 = st.lists(st.floats(-20, 20), min_size=3, max_size=3)
 
 
 def brute_interval(origin, direction, inside):
-    ts = np.linspace(-80, 80, 160001)
+    # Wide enough for the widest cone tested (height 25 at 80°: radius 142) at a 1 mm step.
+    ts = np.linspace(-160, 160, 320001)
     mask = inside(origin[None] + ts[:, None] * direction[None])
     return (ts[mask].min(), ts[mask].max()) if mask.any() else None
 
 
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=60, deadline=None, derandomize=True)
 @given(point3, unit)
 def test_sphere_interval_against_brute_force(origin, direction):
     origin, direction = np.asarray(origin), np.asarray(direction) / np.linalg.norm(direction)
@@ -48,7 +49,7 @@ def test_sphere_interval_against_brute_force(origin, direction):
         assert abs(t0 - expected[0]) < 2e-3 and abs(t1 - expected[1]) < 2e-3
 
 
-@settings(max_examples=80, deadline=None)
+@settings(max_examples=80, deadline=None, derandomize=True)
 @given(point3, unit, st.floats(5, 80))
 def test_cone_interval_against_brute_force(origin, direction, half_angle):
     origin, direction = np.asarray(origin), np.asarray(direction) / np.linalg.norm(direction)
