@@ -339,7 +339,8 @@ def auto_exposure(radiance: ArrayLike, key: float = 0.18) -> float:
     r"""Exposure that maps the log-average luminance to `key` (Reinhard et al. 2002).
 
     With Rec. 709 luminance $L = 0.2126R + 0.7152G + 0.0722B$ over the finite
-    pixels brighter than $10^{-4} \max L$, the log-average is
+    pixels brighter than $10^{-3} L_{99}$ ($L_{99}$ the 99th percentile, so that a sun's disk in
+    view does not set the threshold), the log-average is
     $\bar L = \exp(\operatorname{mean}\log L)$ and the exposure is $\text{key} / \bar L$.
     Leaving out the (nearly) black pixels — the empty space around a fog box,
     the night around a lamp — keeps them from over-exposing what is lit; the
@@ -364,7 +365,9 @@ def auto_exposure(radiance: ArrayLike, key: float = 0.18) -> float:
     lum = np.maximum(lum, 0.0)
     if lum.size == 0 or not np.max(lum) > 0.0:
         return 1.0
-    lit = lum[lum > 1e-4 * float(np.max(lum))]
+    lit = lum[lum > 1e-3 * float(np.percentile(lum, 99))]
+    if lit.size == 0:  # fewer than 1% of the pixels are lit
+        lit = lum[lum > 0]
     log_average = float(np.exp(np.mean(np.log(lit))))
     return float(key) / log_average
 
