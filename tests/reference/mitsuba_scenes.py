@@ -31,6 +31,19 @@ import numpy as np
 TABPHASE_POINTS = 4001
 
 
+def require_mitsuba():
+    """Mitsuba in its `scalar_rgb` variant (the one that works on these machines), or skip the calling
+    test module: the `reference` extra may be absent, or built without that variant."""
+    import pytest
+
+    mi = pytest.importorskip("mitsuba")
+    try:
+        mi.set_variant("scalar_rgb")
+    except Exception as error:  # noqa: BLE001 - a build without the variant
+        pytest.skip(f"mitsuba scalar_rgb variant unavailable: {error}", allow_module_level=True)
+    return mi
+
+
 def cornette_shanks(mu, g):
     """3(1 − g²)/(8π(2 + g²)) · (1 + μ²)/(1 + g² − 2gμ)^1.5 (sr⁻¹), μ = cos θ, g > 0 forward."""
     mu = np.asarray(mu, float)

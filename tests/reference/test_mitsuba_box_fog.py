@@ -23,11 +23,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-mi = pytest.importorskip("mitsuba")
-try:
-    mi.set_variant("scalar_rgb")
-except Exception as error:  # noqa: BLE001 - a build without the variant
-    pytest.skip(f"mitsuba scalar_rgb variant unavailable: {error}", allow_module_level=True)
+from .mitsuba_scenes import require_mitsuba  # noqa: E402
+
+mi = require_mitsuba()  # skips the module where mitsuba or its scalar_rgb variant is missing
 
 import scatter_jax  # noqa: E402
 
