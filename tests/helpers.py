@@ -36,31 +36,8 @@ def relative_rmse(actual, expected):
     return float(np.sqrt(np.mean((actual - expected) ** 2)) / np.sqrt(np.mean(expected ** 2)))
 
 
-def pinhole_directions(position, look_at, up, fov_y_deg, width, height):
-    """Unit pixel-centre ray directions (H, W, 3) and cos(angle to forward) for a pinhole camera.
-
-    forward = normalize(look_at − position), right = normalize(forward × up), image up = right × forward;
-    pixel (i, j): x = 2(j + 0.5)/W − 1, y = 1 − 2(i + 0.5)/H, d ∝ forward + x·aspect·tan(fov/2)·right
-    + y·tan(fov/2)·up.
-    """
-    position = np.asarray(position, float)
-    forward = np.asarray(look_at, float) - position
-    forward /= np.linalg.norm(forward)
-    right = np.cross(forward, np.asarray(up, float))
-    right /= np.linalg.norm(right)
-    image_up = np.cross(right, forward)
-    x = 2.0 * (np.arange(width) + 0.5) / width - 1.0
-    y = 1.0 - 2.0 * (np.arange(height) + 0.5) / height
-    x, y = np.meshgrid(x, y)  # (H, W)
-    tan_half = np.tan(0.5 * np.radians(fov_y_deg))
-    aspect = width / height
-    d = (forward + (x * aspect * tan_half)[..., None] * right + (y * tan_half)[..., None] * image_up)
-    d /= np.linalg.norm(d, axis=-1, keepdims=True)
-    return d, d @ forward
-
-
-def fisheye_directions(position, look_at, up, fov_deg, width, height):
-    """Equidistant fisheye pixel-centre directions (H, W, 3) and the validity mask (H, W)."""
+def _frame_and_pixel_grid(position, look_at, up, width, height):
+    """The camera frame (forward, right, image up) and pixel-centre image coordinates x, y (H, W) in [−1, 1]."""
     position = np.asarray(position, float)
     forward = np.asarray(look_at, float) - position
     forward /= np.linalg.norm(forward)
@@ -70,6 +47,27 @@ def fisheye_directions(position, look_at, up, fov_deg, width, height):
     x = 2.0 * (np.arange(width) + 0.5) / width - 1.0
     y = 1.0 - 2.0 * (np.arange(height) + 0.5) / height
     x, y = np.meshgrid(x, y)
+    return forward, right, image_up, x, y
+
+
+def pinhole_directions(position, look_at, up, fov_y_deg, width, height):
+    """Unit pixel-centre ray directions (H, W, 3) and cos(angle to forward) for a pinhole camera.
+
+    forward = normalize(look_at − position), right = normalize(forward × up), image up = right × forward;
+    pixel (i, j): x = 2(j + 0.5)/W − 1, y = 1 − 2(i + 0.5)/H, d ∝ forward + x·aspect·tan(fov/2)·right
+    + y·tan(fov/2)·up.
+    """
+    forward, right, image_up, x, y = _frame_and_pixel_grid(position, look_at, up, width, height)
+    tan_half = np.tan(0.5 * np.radians(fov_y_deg))
+    aspect = width / height
+    d = (forward + (x * aspect * tan_half)[..., None] * right + (y * tan_half)[..., None] * image_up)
+    d /= np.linalg.norm(d, axis=-1, keepdims=True)
+    return d, d @ forward
+
+
+def fisheye_directions(position, look_at, up, fov_deg, width, height):
+    """Equidistant fisheye pixel-centre directions (H, W, 3) and the validity mask (H, W)."""
+    forward, right, image_up, x, y = _frame_and_pixel_grid(position, look_at, up, width, height)
     short = min(width, height)
     px, py = x * width / short, y * height / short
     radius = np.hypot(px, py)
