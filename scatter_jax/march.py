@@ -108,13 +108,15 @@ def _segment_boundaries(media, lights, origin, direction, t_near, t_end, samples
     return jnp.sort(jnp.concatenate(pieces))
 
 
-def march_ray(media, lights, origin, direction, t_near, t_far, jitter, samples, sky=None, clip_to_media=True):
+def march_ray(media, lights, origin, direction, t_near, t_far, jitter, samples, sky=None, clip_to_media=True,
+              multiple=None):
     """Single-scattered radiance along one ray.
 
     **Arguments:** `media`, `lights`: tuples of prepared media and lights; `origin`, `direction` (3,), unit
     direction; `t_near`, `t_far`: the marched range (m); `jitter`: where in each segment the source is
     evaluated, in [0, 1) (0.5 = the centre); `samples`: segments per medium (static); `sky`: a prepared sky
-    seen by rays that leave the scene, lit by the first light, or None.
+    seen by rays that leave the scene, lit by the first light, or None; `multiple`: a
+    `multiple.MultipleSource` whose orders ≥ 2 are added to the source, or None (single scattering).
 
     **Returns:** `(in_scattered (c,), transmittance (c,), depth, attenuated_background (c,))`: the radiance
     scattered into the ray (the input irradiance's units per sr), the view transmittance to the end of the
@@ -155,6 +157,8 @@ def march_ray(media, lights, origin, direction, t_near, t_far, jitter, samples, 
         source = jnp.zeros((channels,), dtype)
         for light, directional_weights in zip(lights, weights):
             source = source + _light_source(media, densities, light, position, direction, directional_weights)
+        if multiple is not None:
+            source = source + multiple.source(position, direction, densities)
         optical_depth = extinction * length
         radiance = radiance + transmittance * source * length * _phi(optical_depth)
         transmittance = transmittance * jnp.exp(-optical_depth)

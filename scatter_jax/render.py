@@ -17,6 +17,7 @@ import jax.numpy as jnp
 from . import noise
 from .blur import bilateral_blur
 from .march import MAX_RAY_LENGTH_M, march_ray
+from .multiple import prepare_multiple
 from .scene import Scene, with_render_options
 
 _traces = 0
@@ -52,6 +53,8 @@ def _render_layers(scene: Scene):
     camera = scene.camera
     media = tuple(medium.prepare() for medium in scene.media)
     sky = None if scene.sky is None else scene.sky.prepare(scene.lights[0].to_light)
+    # Tables of the light scattered more than once: built once per frame, constants of every ray's march.
+    multiple = prepare_multiple(scene, media)
     directions, near, far, valid = camera.rays(options.supersample)
     height, width, subsamples = near.shape
     jitter = jnp.broadcast_to(_jitter_offsets(options, height, width, near.dtype)[..., None], near.shape)
@@ -59,7 +62,7 @@ def _render_layers(scene: Scene):
     def one_ray(ray):
         direction, t_near, t_far, offset = ray
         return march_ray(media, scene.lights, camera.position, direction, t_near, t_far, offset,
-                         options.samples, sky, options.interval_clipping)
+                         options.samples, sky, options.interval_clipping, multiple)
 
     rays = (directions.reshape(-1, 3), near.reshape(-1), far.reshape(-1), jitter.reshape(-1))
     chunk = options.chunk_rays or default_chunk_rays()

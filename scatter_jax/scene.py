@@ -24,6 +24,7 @@ from ._schema import REQUIRED, SceneError, Section, describe
 from .camera import Camera
 from .lights import SUN_IRRADIANCE_RGB, DirectionalLight, PointLight, SpotLight
 from .media import BoxFog, EarthAtmosphere, HeightFog
+from .multiple import MULTIPLE_METHODS, MultipleOptions
 from .sky import HosekWilkieSky, spectral_resampling
 from .phase import (CORNETTE_SHANKS_G_RANGE, HG_G_RANGE, CornetteShanksPhase, HenyeyGreensteinPhase,
                     IsotropicPhase, RayleighPhase)
@@ -42,7 +43,7 @@ EARTH_OZONE_CENTRE_M = 25e3
 EARTH_OZONE_WIDTH_M = 30e3
 EARTH_GROUND_ALBEDO = 0.1
 
-SCATTERING_MODES = ("single",)  # "multiple" arrives with the multiple-scattering work
+SCATTERING_MODES = ("single", "multiple")
 JITTER_MODES = ("none", "bayer", "white", "blue")
 CAMERA_KINDS = ("pinhole", "fisheye", "equirectangular")
 MEDIUM_KINDS = ("box_fog", "height_fog", "earth_atmosphere")
@@ -65,6 +66,7 @@ class RenderOptions:
     blur_sigma_px: float = 0.0  # 0: no blur
     blur_depth_sigma_m: float = 1.0
     interval_clipping: bool = True  # False: march each medium over the whole near–far range (benchmarks)
+    multiple: MultipleOptions = MultipleOptions()  # render.multiple; used when scattering is "multiple"
 
 
 class Scene(eqx.Module):
@@ -305,11 +307,25 @@ def parse_render_options(s: Section) -> RenderOptions:
         blur_sigma = blur.number("sigma", 1.0, lo=0.0, hi=32.0, lo_open=True)
         blur_depth_sigma = blur.number("depth_sigma", 1.0, lo=0.0, lo_open=True)
         blur.finish()
+    multiple = _multiple_options(s.section("multiple", {}))
     s.finish()
     return RenderOptions(samples=samples, scattering=scattering, supersample=supersample, jitter=jitter,
                          seed=seed, frame=frame, spectral_wavelengths=wavelengths, chunk_rays=chunk,
                          interval_clipping=clipping, blur_sigma_px=blur_sigma,
-                         blur_depth_sigma_m=blur_depth_sigma)
+                         blur_depth_sigma_m=blur_depth_sigma, multiple=multiple)
+
+
+def _multiple_options(s: Section) -> MultipleOptions:
+    defaults = MultipleOptions()
+    options = MultipleOptions(
+        method=s.choice("method", MULTIPLE_METHODS, defaults.method),
+        orders=s.number("orders", defaults.orders, lo=0, hi=32, integer=True),
+        grid=s.number("grid", defaults.grid, lo=2, hi=128, integer=True),
+        neighbours=s.number("neighbours", defaults.neighbours, lo=0, integer=True),
+        tolerance=s.number("tolerance", defaults.tolerance, lo=0.0, hi=1.0, lo_open=True),
+        directions=s.number("directions", defaults.directions, lo=4, hi=4096, integer=True))
+    s.finish()
+    return options
 
 
 _MEDIUM_PARSERS = {"box_fog": _box_fog, "height_fog": _height_fog, "earth_atmosphere": _earth_atmosphere}

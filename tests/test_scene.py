@@ -64,7 +64,7 @@ def test_normalised_document_round_trips():
     ("camera.width", 6.5, "camera.width: expected an integer"),
     ("camera.fov_y_deg", 180, "camera.fov_y_deg: 180 is outside (0, 180)"),
     ("render.samples", 0, "render.samples: 0 is outside [1, 65536]"),
-    ("render.scattering", "multi", "render.scattering: 'multi' is not one of 'single'"),
+    ("render.scattering", "multi", "render.scattering: 'multi' is not one of 'single', 'multiple'"),
     ("lights[0].to_light", [0, 0, 0], "lights[0].to_light: must not be the zero vector"),
     ("media[0].phase.kind", "cornette_shanks", None),
 ])
