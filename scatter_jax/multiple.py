@@ -17,10 +17,13 @@ is loaded, so a fit or an MCMC run that varies β, g, ρ compiles once.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
+import numpy as np
 
 MULTIPLE_METHODS = ("segmented", "lut")
 
@@ -33,15 +36,28 @@ class MultipleOptions:
     optical thickness and albedo when the scene is loaded (stop when the next order adds less than
     `tolerance` of the radiance so far). `grid`: voxels per axis of the segmented method's grid. `neighbours`:
     the paper's M, how many voxels (the nearest first) a voxel gathers from; 0 = all of them.
-    `directions`: directions of the LUT method's sphere integrals (Hillaire uses 64).
+    `directions`: directions of the LUT method's sphere integrals (Hillaire uses 64). `tail`: add the orders
+    beyond the highest as the geometric series of the last two orders' ratio (segmented method; false: the
+    orders up to `orders` exactly, as the error report's per-order columns).
+
+    Defaults: the segmented method on an 8³ grid gathering from all voxels, orders resolved to a tolerance
+    of 1%, with the geometric tail. Measured (benchmarks/results/multiple_error.md, multiple_time.json): within
+    5% relative RMSE of the path tracer for box fog of optical thickness ≤ 3–4 and any albedo with phases of
+    mean cosine ≤ 0.6 (HG g = 0.8: 10–15%); 2.2× the single-scattering time at 320×180, 3.2–3.8× at 64×48,
+    where the grid's fixed cost is as large as the march. A finer grid (12, 16) costs more and, measured at
+    g = 0.8, helps by 2–3 points.
     """
 
     method: str = "segmented"
     orders: int = 0
-    grid: int = 16
+    grid: int = 8
     neighbours: int = 0
     tolerance: float = 0.01
     directions: int = 64
+    tail: bool = True
+    # Per medium (the scene's order), the highest order `orders: 0` resolved to when the scene was loaded
+    # (`resolve_orders`); empty before that. Not a scene key.
+    resolved: tuple = ()
 
 
 class MultipleSource(eqx.Module):
@@ -83,3 +99,95 @@ def prepare_multiple(scene, media) -> MultipleSource | None:
     if not parts:
         return None
     return parts[0] if len(parts) == 1 else SumOfSources(tuple(parts))
+
+
+# The most orders `orders: 0` resolves to: past it the geometric tail is left out (it is below the tolerance
+# only where the albedo × collision probability q is below 1 − tolerance^(1/32)).
+MAX_RESOLVED_ORDERS = 32
+
+
+def order_ratio(medium) -> float | None:
+    r"""An estimate of q, the ratio of order v + 1's radiance to order v's, for a bounded medium (None for
+    the others, which the segmented method does not serve).
+
+    $q = \varpi\,(1 - P_{esc})$: the albedo (the largest channel's) times the probability that light scattered
+    inside the box collides again before leaving it, with Wigner's rational approximation of the escape
+    probability of a uniform isotropic source in a convex body, $P_{esc} = 1/(1 + \sigma_t\bar\ell)$, $\bar\ell =
+    4V/S$ the box's mean chord (a cube of side s: 2s/3). Grid fog uses its mean density. An estimate: higher
+    orders, concentrated deeper in the box, escape less, so their true ratio is somewhat larger.
+    """
+    from .multiple_segmented import bounded
+
+    if not bounded(medium):
+        return None
+    ((beta, absorption, _),) = medium.components()
+    beta = np.asarray(beta, float)
+    extinction = beta + np.asarray(absorption, float)
+    rho = float(np.asarray(medium.rho))
+    density = getattr(medium, "density", None)
+    if density is not None:
+        rho *= float(np.mean(np.asarray(density, float)))
+    size = np.asarray(medium.box_max, float) - np.asarray(medium.box_min, float)
+    volume = float(np.prod(size))
+    area = 2.0 * float(size[0] * size[1] + size[1] * size[2] + size[0] * size[2])
+    chord = 4.0 * volume / area
+    albedo = np.where(extinction > 0, beta / np.where(extinction > 0, extinction, 1.0), 0.0)
+    tau = extinction * rho * chord
+    return float(np.max(albedo * tau / (1.0 + tau)))
+
+
+def orders_for_ratio(q: float, tolerance: float) -> int:
+    """The highest order V such that order V + 1 adds less than `tolerance` of orders 1..V together, when
+    each order is q times the one before: the smallest V with q^V / Σ_{v<V} q^v < tolerance (1: single
+    scattering suffices)."""
+    total = 0.0
+    for v in range(1, MAX_RESOLVED_ORDERS + 1):
+        total += q ** (v - 1)
+        if q ** v < tolerance * total:
+            return v
+    return MAX_RESOLVED_ORDERS
+
+
+def resolve_orders(options: MultipleOptions, media) -> MultipleOptions:
+    """`options` with `resolved` set, one highest order per medium: `orders` itself where it is given (> 0),
+    else chosen from the medium's optical thickness and albedo (`order_ratio`, `orders_for_ratio`); 1 (no
+    multiple scattering built) where the medium is optically thin. Media the segmented method does not serve
+    get `orders` (0: their method decides).
+
+    Called when the scene is loaded (`scene.parse_scene`, `scene.with_render_options`), from the media's
+    values then: the result is static, so a fit or an MCMC run that varies β, g, ρ never recompiles — and a
+    fit that moves β or ρ far (a much thicker or thinner fog) may leave the resolved orders stale (too few or
+    more than needed); reload the scene, or set `render.multiple.orders`, to choose again.
+    """
+    resolved = []
+    for medium in media:
+        if options.orders > 0:
+            resolved.append(options.orders)
+            continue
+        try:
+            q = order_ratio(medium)
+        except (jax.errors.ConcretizationTypeError, jax.errors.TracerArrayConversionError):  # under a trace
+            q = None
+            if _bounded(medium):
+                resolved.append(DEFAULT_TRACED_ORDERS)
+                continue
+        resolved.append(options.orders if q is None else orders_for_ratio(q, options.tolerance))
+    return dataclasses.replace(options, resolved=tuple(resolved))
+
+
+# Orders for a bounded medium whose values cannot be looked at (a scene loaded under a trace).
+DEFAULT_TRACED_ORDERS = 4
+
+
+def _bounded(medium) -> bool:
+    from .multiple_segmented import bounded
+
+    return bounded(medium)
+
+
+def medium_orders(options: MultipleOptions, index: int) -> int:
+    """The highest order to build for medium `index`: the resolved one, else `orders` (or, for a scene never
+    resolved, `DEFAULT_TRACED_ORDERS` when `orders` is 0)."""
+    if index < len(options.resolved):
+        return options.resolved[index]
+    return options.orders if options.orders > 0 else DEFAULT_TRACED_ORDERS

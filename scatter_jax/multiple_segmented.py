@@ -1,8 +1,518 @@
-"""Multiple scattering, the "segmented" method (work in progress: builds nothing yet)."""
+r"""Multiple scattering, the "segmented" method: the paper's sec. III.B (Eq. 7–9) on a voxel grid of a bounded
+medium (`BoxFog`, `GridFog`).
+
+**The transport it discretises.** Write $J_v(\mathbf x, \boldsymbol\omega)$ for the radiance emitted per metre by
+order v (light scattered v times, propagating along ω), $S_v = J_v/\sigma_s$ for the in-scattered radiance per
+unit scattering coefficient. Order v + 1 is order v's emission carried through the medium and scattered once
+more; the radiance arriving at x is a volume integral over the emitters y (exact, no angular grid):
+
+$$S_{v+1}(\mathbf x, \boldsymbol\omega) = \int dV_y\; p(\boldsymbol\omega\cdot\boldsymbol\omega_{yx})\,
+  \frac{T(\mathbf x, \mathbf y)\,J_v(\mathbf y, \boldsymbol\omega_{yx})}{|\mathbf x - \mathbf y|^2},
+  \qquad \boldsymbol\omega_{yx} = \frac{\mathbf x - \mathbf y}{|\mathbf x - \mathbf y|}.$$
+
+The paper's segments of averaged density become `grid`³ voxels (cell-centred, `grid` per axis over the medium's
+box), each of volume V and averaged density. Voxel j acts on voxel i as a source of volume V:
+$S_{v+1}(i) \mathrel{+}= p\,\sigma_s(j)\,S_v(j, \boldsymbol\omega_{ji})\,T_{ij}\,K(r_{ij})$ (the paper's Eq. 7–8:
+order v gathers order v − 1 from its neighbours through the phase function and the transmittance between them,
+$T_{ij} = \exp(-\sigma_t\Delta x)$ with the minus sign that Eq. 8 drops). The kernel is not $V/r^2$: it is the
+exact integral of $1/|\mathbf x_i - \mathbf y|^2$ over a ball of the voxel's volume (radius
+$a = (3V/4\pi)^{1/3}$) centred on $\mathbf x_j$,
+$K(d) = 2\pi a + \frac{\pi}{d}(a^2 - d^2)\ln\left|\frac{d + a}{d - a}\right|$ ($\to V/d^2$ far away, 9% above
+it at the nearest neighbour), and the voxel's own ball contributes
+$S_{v+1}(i) \mathrel{+}= \int p\,J_v(i, \boldsymbol\omega')\,d\omega'\;(1 - e^{-\sigma_t a})/\sigma_t$.
+`neighbours` (the paper's M) limits the gather to the M nearest voxels (0 = all; the default, since in thin fog
+the far voxels matter as much as the near ones). Order 1 at each voxel is the light's irradiance (`arriving`)
+times its transmittance (`march.light_transmittance`, through every medium) times the phase.
+
+**Directions: a zonal (Legendre) expansion about the light.** Each voxel's $S_v(\boldsymbol\omega)$ is kept as
+$\sum_{l \le L} s_l P_l(\boldsymbol\omega\cdot\mathbf a)$ with $\mathbf a$ the light's propagation direction (for a
+point or spot light, from the light through the voxel). Order 1 is exactly zonal about a:
+$s_l = E\,T\,p_l$ with the phase's Legendre coefficients $p_l = \frac{2l+1}{2}\int p\,P_l\,d\mu$
+(HG: $(2l+1)g^l/4\pi$; computed by Gauss–Legendre quadrature of any phase, so HG, Cornette–Shanks and
+Rayleigh are treated alike and g stays differentiable). By the addition theorem averaged over the azimuth
+about a, $\overline{P_l(\boldsymbol\omega\cdot\boldsymbol\omega')} = P_l(\boldsymbol\omega\cdot\mathbf a)P_l(\boldsymbol\omega'\cdot\mathbf a)$,
+so the gather stays zonal:
+$s^{v+1}_l(i) = p_l\sum_j P_l(\boldsymbol\omega_{ji}\cdot\mathbf a_i)\,\sigma_s(j)T_{ij}K_{ij}\sum_{l'}s^v_{l'}(j)P_{l'}(\boldsymbol\omega_{ji}\cdot\mathbf a_j)$,
+and the self term is $\sigma_s\,a\,\phi(\sigma_t a)\,g_l\,s^v_l$ ($g_l = 4\pi p_l/(2l+1)$, Funk–Hecke).
+**Except l = 1, which is kept whole** (`angular_basis`: $[P_0, \omega_x, \omega_y, \omega_z, P_2, \ldots,
+P_L]$): $P_1(\boldsymbol\omega\cdot\boldsymbol\omega') = \boldsymbol\omega\cdot\boldsymbol\omega'$ needs no
+azimuthal average, and it carries the flux of light scattered many times, which inside a box points out of
+the lit faces rather than along the light. Where the zonal bands l ≥ 2 hold a strong forward lobe, that band
+alone across the axis is inconsistent with them, so it is faded out between mean cosines 0.5 and 0.7 and
+bounded by $s_0$ (`_limit_flux`). Measured against the path tracer (HG g = 0.5, τ = 3, albedo 1, camera inside
+the box): 19% relative RMSE with a purely zonal expansion, 4% with the l = 1 band whole.
+
+Why zonal and not spherical harmonics of low order: forward-peaked phases (HG g = 0.8, Cornette–Shanks) put
+their energy in high l (g^l = 0.17 at l = 8), which SH L2 (9 coefficients, l ≤ 2) would cut to l ≤ 2, while
+11 coefficients spent on one axis keep l ≤ 8; the light's direction is the axis about which orders 1 and 2
+are (exactly, resp. nearly) symmetric. The truncation is not what limits the accuracy at g = 0.8: doubling L
+to 16 changed the τ = 4, g = 0.8 box's error from 15% to 10% seen from outside and not at all from inside; the
+remaining error (10–15%, `benchmarks/results/multiple_error.md`) is the voxel-to-voxel transport of a sharp
+lobe on an 8³ grid.
+
+**The view ray** adds $\beta\rho(\mathbf x)\sum_{v \ge 2}S_v(\mathbf x, -\mathbf d)$. Every view ray starts
+at the camera, so the direction toward the camera is a function of the position: the summed coefficients are
+interpolated trilinearly to a `VIEW_UPSAMPLING`× finer grid (extrapolated linearly over the half voxel at the
+faces) and evaluated there toward the camera once per frame; the march reads the nearest fine cell, for all
+of a ray's samples before its scan (see `march.march_ray`). Order 1 is the marcher's own (exact) single
+scattering. Orders beyond the last computed one are added as a geometric series (`_geometric_tail`,
+`render.multiple.tail`).
+
+**Cost and memory.** For a homogeneous box lit by a directional light an order is a convolution, applied by
+FFTs (`_convolution_operator`); otherwise (point and spot lights, grid fog) it is a gather over N = grid³
+receivers × N (or M) sources, chunked with `lax.map` (`GATHER_PAIRS` pairs at once) and its geometry cached
+for all orders up to `CACHED_PAIR_TERMS`. The orders run in a Python loop (their number is static,
+`multiple.resolve_orders`). Everything is traced in β, g, ρ and the geometry: a fit compiles once.
+Grid fog: voxel densities are the averages of the trilinear profile (2³ Gauss points per voxel), and the
+transmittance between voxels takes the mean density of `COLUMN_POINTS` points on the segment (nearest voxel);
+box fog's is exact. Light exchanged between different media (a fog box inside the atmosphere) is not modelled:
+each bounded medium scatters its own light (the other media still attenuate the light reaching it).
+"""
 
 from __future__ import annotations
 
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .march import light_transmittance
+from .media import BoxFog
+from .multiple import MultipleSource
+
+# The zonal expansion's highest Legendre degree: l ≤ 8 keeps an HG g = 0.8 lobe to g⁹ = 13% truncation
+# (orders ≥ 2, whose lobe is the phase convolved with itself, to g¹⁸ = 2%).
+LEGENDRE_DEGREE = 8
+# Gauss–Legendre nodes for the phase's Legendre coefficients (a g = 0.99 CS lobe needs ~100).
+PHASE_QUADRATURE_NODES = 256
+# Receiver–source pairs evaluated at once in a gather (memory: pairs × (L + 1) × channels numbers).
+GATHER_PAIRS = 1 << 18
+# Pair terms (Legendre values) up to which the gather's geometry is computed once for all orders (8³ voxels,
+# all pairs: 2.4M); above it, it is recomputed by each order to bound memory.
+CACHED_PAIR_TERMS = 1 << 22
+# Fine cells per voxel and axis of the table the view march reads (nearest cell; see `SegmentedSource`).
+VIEW_UPSAMPLING = 4
+# Mean cosine up to which the l = 1 band across the light's axis is kept whole, and the width of its fade-out.
+ACROSS_FULL_UNTIL = 0.5
+ACROSS_RAMP = 0.2
+# The largest ratio of successive orders the geometric tail extrapolates with (albedo-1 fog converges slowly).
+MAX_TAIL_RATIO = 0.98
+# Points on a voxel-to-voxel segment that average a grid fog's density for its transmittance.
+COLUMN_POINTS = 4
+
+
+def bounded(medium) -> bool:
+    """Whether this method serves the medium: an axis-aligned box of fog (box or grid fog)."""
+    from .grid_fog import GridFog
+
+    return isinstance(medium, (BoxFog, GridFog))
+
+
+def legendre(mu, degree=LEGENDRE_DEGREE):
+    r"""$P_0..P_L(\\mu)$ stacked on a new last axis (Bonnet's recurrence)."""
+    values = [jnp.ones_like(mu), mu]
+    for l in range(1, degree):
+        values.append(((2 * l + 1) * mu * values[l] - l * values[l - 1]) / (l + 1))
+    return jnp.stack(values[: degree + 1], axis=-1)
+
+
+def angular_basis(omega, axis, degree=LEGENDRE_DEGREE):
+    r"""The directional basis of a voxel's radiance at unit directions `omega` (..., 3) about `axis`
+    (..., 3): $[P_0, \omega_x, \omega_y, \omega_z, P_2(\mu), \ldots, P_L(\mu)]$, μ = ω·axis (..., L + 3). The
+    l = 1 band is kept whole (3 components): $P_1(\boldsymbol\omega\cdot\boldsymbol\omega') =
+    \boldsymbol\omega\cdot\boldsymbol\omega'$ needs no azimuthal average, so the flux of light scattered
+    many times may point away from the light (inside a box it points out of the lit faces)."""
+    mu = jnp.sum(omega * axis, axis=-1)
+    zonal = legendre(mu, degree)
+    return jnp.concatenate([zonal[..., :1], omega * jnp.ones_like(mu)[..., None], zonal[..., 2:]], axis=-1)
+
+
+def basis_weights(values):
+    """Per-degree values (L + 1,) spread over `angular_basis`'s L + 3 functions (degree 1 three times)."""
+    return jnp.concatenate([values[:1], jnp.repeat(values[1:2], 3), values[2:]])
+
+
+def phase_legendre_coefficients(phase, dtype, degree=LEGENDRE_DEGREE, nodes=PHASE_QUADRATURE_NODES):
+    r"""$p_l = \frac{2l+1}{2}\int_{-1}^{1} p(\mu)P_l(\mu)\,d\mu$ (sr⁻¹), l = 0..L, so that
+    $p(\mu) = \sum_l p_l P_l(\mu)$; for HG, $(2l+1)g^l/4\pi$. Gauss–Legendre quadrature, traced in g."""
+    x, w = np.polynomial.legendre.leggauss(nodes)
+    mu = jnp.asarray(x, dtype)
+    values = phase(mu)[:, None] * legendre(mu, degree) * jnp.asarray(w, dtype)[:, None]
+    l = jnp.arange(degree + 1, dtype=dtype)
+    return 0.5 * (2.0 * l + 1.0) * jnp.sum(values, axis=0)
+
+
+def ball_kernel(distance, radius):
+    r"""$\int_{|\mathbf y - \mathbf c| \le a} |\mathbf x - \mathbf y|^{-2}\,dV_y$ (m) for a ball of radius a whose
+    centre is `distance` d from x: $2\pi a + \frac{\pi}{d}(a^2 - d^2)\ln|\frac{d+a}{d-a}|$, inside or outside
+    the ball ($4\pi a$ at d = 0, $\frac{4}{3}\pi a^3/d^2$ far away). For d > 2a the closed form cancels, so its
+    series $\pi d\sum_k 4x^{2k+1}/(4k^2 - 1)$, x = a/d, is used there (8 terms: 1e-8 relative at x = 1/2)."""
+    d = distance
+    a = radius
+    far = d > 2.0 * a
+    d_near = jnp.where(far, a, jnp.clip(d, 1e-6 * a, None))
+    gap = jnp.abs(d_near - a)
+    near_gap = gap < 1e-6 * a  # d = a: (a² − d²)·ln → 0
+    log_term = jnp.log((d_near + a) / jnp.where(near_gap, a, gap))
+    closed = 2.0 * math.pi * a + math.pi / d_near * jnp.where(near_gap, 0.0, (a * a - d_near * d_near) * log_term)
+    d_far = jnp.where(far, d, 4.0 * a)
+    x = a / d_far
+    x2 = x * x
+    series = 0.0
+    power = x * x2
+    for k in range(1, 9):
+        series = series + 4.0 * power / (4.0 * k * k - 1.0)
+        power = power * x2
+    return jnp.where(far, math.pi * d_far * series, closed)
+
+
+def _phi(y):
+    """(1 − e^{−y})/y, stable at y → 0."""
+    small = y < 1e-4
+    y_safe = jnp.where(small, 1.0, y)
+    return jnp.where(small, 1.0 - 0.5 * y + y * y / 6.0, -jnp.expm1(-y_safe) / y_safe)
+
+
+class _Voxels:
+    """The grid over a medium's box: centres (N, 3), spacing (3,), averaged densities (N,) (with ρ)."""
+
+    def __init__(self, medium, grid):
+        dtype = medium.box_min.dtype
+        self.grid = grid
+        self.spacing = (medium.box_max - medium.box_min) / grid
+        index = np.stack(np.meshgrid(*[np.arange(grid)] * 3, indexing="ij"), axis=-1).reshape(-1, 3)
+        self.index = index
+        self.centres = medium.box_min + (jnp.asarray(index, dtype) + 0.5) * self.spacing
+        self.volume = jnp.prod(self.spacing)
+        self.radius = (3.0 * self.volume / (4.0 * math.pi)) ** (1.0 / 3.0)
+        from .grid_fog import GridFog
+
+        self.heterogeneous = isinstance(medium, GridFog)
+        if self.heterogeneous:
+            # The voxel average of the trilinear profile by 2³ Gauss points (exact where a voxel lies in one
+            # cell of the node grid).
+            g = 0.5 / math.sqrt(3.0)
+            offsets = jnp.asarray([[sx, sy, sz] for sx in (-g, g) for sy in (-g, g) for sz in (-g, g)], dtype)
+            points = self.centres[:, None, :] + offsets[None, :, :] * self.spacing
+            points = jnp.clip(points, medium.box_min, medium.box_max)
+            self.density = medium.rho * jnp.mean(medium.profile(points), axis=1)
+        else:
+            self.density = jnp.broadcast_to(medium.rho, (index.shape[0],)).astype(dtype)
+
+    def flat(self, cell):
+        """Flat voxel index of integer cells (..., 3)."""
+        return (cell[..., 0] * self.grid + cell[..., 1]) * self.grid + cell[..., 2]
+
+    def columns(self, receiver, sources, distance):
+        """Column density (m, with ρ) from each source voxel's centre to the receiver's (…,)."""
+        if not self.heterogeneous:
+            return self.density[0] * distance
+        fractions = (jnp.arange(COLUMN_POINTS, dtype=distance.dtype) + 0.5) / COLUMN_POINTS
+        start = self.centres[sources]  # (S, 3)
+        end = self.centres[receiver]
+        points = start[:, None, :] + fractions[None, :, None] * (end - start)[:, None, :]
+        cells = jnp.clip(jnp.floor((points - self.centres[0] + 0.5 * self.spacing) / self.spacing), 0,
+                         self.grid - 1).astype(jnp.int32)
+        return jnp.mean(self.density[self.flat(cells)], axis=-1) * distance
+
+
+def _stencil(grid, neighbours):
+    """Integer offsets (M, 3) of the M nearest voxels (by centre distance in cells, the voxel itself
+    excluded), or None for all of them. Static (numpy): the grid and M are part of the compiled structure."""
+    if neighbours <= 0 or neighbours >= grid ** 3 - 1:
+        return None
+    r = np.arange(-(grid - 1), grid)
+    offsets = np.stack(np.meshgrid(r, r, r, indexing="ij"), axis=-1).reshape(-1, 3)
+    offsets = offsets[np.any(offsets != 0, axis=1)]
+    order = np.lexsort((offsets[:, 2], offsets[:, 1], offsets[:, 0], np.sum(offsets ** 2, axis=1)))
+    return offsets[order[:neighbours]]
+
+
+class SegmentedSource(MultipleSource):
+    r"""Orders ≥ 2 of one bounded medium as the view rays see them: $\sum_{v\ge2}S_v$ toward the camera (the
+    lights' units per sr), `radiance` (m³, c) on a fine grid of m = `VIEW_UPSAMPLING` × grid cells per axis
+    over the box, filled by trilinear interpolation between the voxel centres and read by the march at the
+    nearest fine cell.
+
+    Every view ray starts at the camera, so the direction toward the camera is a function of the position:
+    the Legendre series is evaluated once per voxel, not per march sample. And one row gathered per sample
+    is what XLA's CPU loop does fast: eight (a trilinear read in the march) cost 10× the whole
+    single-scattering sample, the nearest fine cell +20% (measured, benchmarks/results/multiple_time.json).
+    `medium_index`: which of the march's density tuples is this medium's.
+    """
+
+    radiance: jax.Array
+    box_min: jax.Array
+    box_max: jax.Array
+    beta: jax.Array
+    cells: int
+    medium_index: int
+
+    def source(self, position, direction, densities):
+        m = self.cells
+        scale = m / (self.box_max - self.box_min)
+        cell = jnp.clip(((position - self.box_min) * scale).astype(jnp.int32), 0, m - 1)
+        index = (cell[0] * m + cell[1]) * m + cell[2]
+        return self.beta * densities[self.medium_index][0] * self.radiance[index]
+
+
+def _upsample(values, grid, cells, dtype):
+    """Trilinear interpolation of cell-centred `values` (grid³, q) at the centres of cells³ finer cells,
+    extrapolated linearly beyond the outermost centres: (cells³, q). Separable: one (cells × grid) weight
+    matrix (static) applied along each axis in turn."""
+    f = (np.arange(cells) + 0.5) / cells * grid - 0.5  # fine centres in voxel-index units
+    lower = np.clip(np.floor(f), 0, grid - 2).astype(np.int64)
+    # Beyond the outermost centres (the half voxel at each face) the field is extrapolated linearly, not held
+    # constant: light scattered more than once falls off toward the faces, which no such light enters.
+    w = f - lower
+    weights = np.zeros((cells, grid))
+    weights[np.arange(cells), lower] = 1.0 - w
+    weights[np.arange(cells), lower + 1] += w
+    weights = jnp.asarray(weights, dtype)
+    values = values.reshape((grid,) * 3 + values.shape[-1:])
+    out = jnp.einsum("ai,ijkq->ajkq", weights, values)
+    out = jnp.einsum("bj,ajkq->abkq", weights, out)
+    out = jnp.einsum("ck,abkq->abcq", weights, out)
+    return out.reshape(-1, values.shape[-1])
+
+
+def _light_order_one(medium_voxels, media, light, p_l):
+    """Order 1 at the voxel centres for one light: coefficients (N, L + 1, c) and axes (N, 3)."""
+    centres = medium_voxels.centres
+
+    def one(x):
+        to_light, irradiance, distance = light.arriving(x)
+        transmittance = light_transmittance(media, x, to_light, distance if light.positional else None)
+        return irradiance * transmittance, -to_light
+
+    arriving, axes = jax.vmap(one)(centres)
+    # p(ω·a) in the basis: p_l on the zonal functions, p_1 a on the l = 1 band.
+    in_basis = p_l * jnp.concatenate([jnp.ones_like(axes[:, :1]), axes, jnp.ones((axes.shape[0], p_l.shape[0] - 4),
+                                                                                    axes.dtype)], axis=-1)
+    return arriving[:, None, :] * in_basis[:, :, None], axes
+
+
+def _pair_terms(voxels, extinction, sigma_s, axes, same_axes, stencil, receivers):
+    """For a block of receivers (B,), the gather's geometry toward its sources (all voxels, or the stencil's):
+    `(sources (B, S) or None, P_l at the source (B, S, L + 1), P_l at the receiver (same, or None when the
+    axes are one), weights σ_s(j) T_ij K(r_ij) (B, S, c))`; the receiver itself gets weight 0."""
+    centres = voxels.centres
+    n = centres.shape[0]
+    if stencil is None:
+        sources = None
+        source_index = jnp.broadcast_to(jnp.arange(n, dtype=jnp.int32), (receivers.shape[0], n))
+        valid = source_index != receivers[:, None]
+    else:
+        cells = jnp.asarray(voxels.index, jnp.int32)[receivers][:, None, :] + jnp.asarray(stencil, jnp.int32)
+        valid = jnp.all((cells >= 0) & (cells < voxels.grid), axis=-1)
+        source_index = voxels.flat(jnp.clip(cells, 0, voxels.grid - 1))
+        sources = source_index
+    offset = centres[receivers][:, None, :] - centres[source_index]  # from source j to receiver i
+    distance = jnp.sqrt(jnp.sum(offset * offset, axis=-1))
+    distance_safe = jnp.where(valid, distance, 1.0)
+    omega = offset / distance_safe[..., None]
+    p_source = angular_basis(omega, axes[source_index])
+    p_receiver = None if same_axes else angular_basis(omega, axes[receivers][:, None, :])
+    column = jax.vmap(voxels.columns)(receivers, source_index, distance_safe)
+    transmittance = jnp.exp(-column[..., None] * extinction)
+    kernel = jnp.where(valid, ball_kernel(distance_safe, voxels.radius), 0.0)
+    return sources, p_source, p_receiver, sigma_s[source_index] * transmittance * kernel[..., None]
+
+
+def _apply_pairs(terms, weighted):
+    """Σ_j P_l(receiver) w_ij Σ_l' P_l'(source) σ_s-free emission: (B, L + 1, c) from `weighted` (N, L + 1, c)
+    = s^v, for one block's `terms` (`_pair_terms`)."""
+    sources, p_source, p_receiver, weights = terms
+    if sources is None:
+        emitted = jnp.einsum("bjl,jlc->bjc", p_source, weighted)
+    else:
+        emitted = jnp.einsum("bjl,bjlc->bjc", p_source, weighted[sources])
+    p_receiver = p_source if p_receiver is None else p_receiver
+    return jnp.einsum("bjl,bjc->blc", p_receiver, emitted * weights)
+
+
+def _gather_operator(voxels, sigma_s, sigma_t, extinction, p_l, g_l, axes, same_axes, stencil):
+    """The map s^v → s^{v+1} (N, L + 1, c) of one light (see the module docstring). The pairs' geometry is
+    computed once and reused by every order where it fits `CACHED_PAIR_TERMS`, else per order, in blocks of
+    receivers of `GATHER_PAIRS` pairs (`lax.map`): memory stays bounded at any grid."""
+    n = voxels.centres.shape[0]
+    per_receiver = n if stencil is None else stencil.shape[0]
+    block = max(1, min(n, GATHER_PAIRS // per_receiver))
+    while n % block:  # blocks of equal size (n = grid³ has many divisors)
+        block -= 1
+    blocks = jnp.arange(n, dtype=jnp.int32).reshape(n // block, block)
+    own = (sigma_s * voxels.radius * _phi(sigma_t * voxels.radius))[:, None, :] * g_l[:, None]
+
+    def terms(receivers):
+        return _pair_terms(voxels, extinction, sigma_s, axes, same_axes, stencil, receivers)
+
+    cached = n * per_receiver * (LEGENDRE_DEGREE + 3) * (1 if same_axes else 2) <= CACHED_PAIR_TERMS
+    if cached:
+        stored = jax.lax.map(terms, blocks)
+
+        def apply(s):
+            gathered = jax.lax.map(lambda t: _apply_pairs(t, s), stored)
+            return p_l[:, None] * gathered.reshape(s.shape) + own * s
+    else:
+        def apply(s):
+            gathered = jax.lax.map(lambda receivers: _apply_pairs(terms(receivers), s), blocks)
+            return p_l[:, None] * gathered.reshape(s.shape) + own * s
+    return apply
+
+
+def _convolution_operator(voxels, sigma_s, sigma_t, extinction, p_l, g_l, axis, stencil):
+    r"""The same map as `_gather_operator` where it is a convolution: a homogeneous box lit by a directional
+    light, whose pair terms $P_l(\mu)P_{l'}(\mu)\,\sigma_s T K$ depend on the offset $\mathbf x_i - \mathbf x_j$ alone.
+    The (L + 1)² kernels are tabulated once on the (2·grid − 1)³ offsets (zero at 0, and outside the
+    stencil when M is set) and applied by FFTs of size (2·grid)³ (zero-padded: a linear convolution); an
+    order then costs 2(L + 1)·c FFTs instead of grid⁶ pair evaluations."""
+    n = voxels.grid
+    size = 2 * n
+    dtype = sigma_s.dtype
+    r = np.arange(-(n - 1), n)
+    offsets = np.stack(np.meshgrid(r, r, r, indexing="ij"), axis=-1)  # (2n−1)³ × 3 cells
+    keep = np.any(offsets != 0, axis=-1)
+    if stencil is not None:
+        allowed = {tuple(o) for o in np.asarray(stencil)}
+        keep &= np.array([tuple(o) in allowed for o in offsets.reshape(-1, 3)]).reshape(keep.shape)
+    displacement = jnp.asarray(offsets, dtype) * voxels.spacing
+    distance = jnp.sqrt(jnp.sum(displacement * displacement, axis=-1))
+    keep = jnp.asarray(keep)
+    distance_safe = jnp.where(keep, distance, 1.0)
+    p = angular_basis(displacement / distance_safe[..., None], axis)  # (2n−1)³ × (L + 3)
+    weight = jnp.where(keep, ball_kernel(distance_safe, voxels.radius), 0.0)[..., None] * \
+        jnp.exp(-(voxels.density[0] * distance_safe)[..., None] * extinction) * sigma_s[0]
+    # The kernels are symmetric in (k, k'): transform the upper triangle only.
+    size_k = p.shape[-1]
+    upper_k, upper_k2 = np.triu_indices(size_k)
+    kernel = p[..., upper_k, None] * p[..., upper_k2, None] * weight[..., None, :]  # (…, pairs, c)
+    # Offset o sits at index o mod 2n of the periodic table.
+    kernel = jnp.roll(jnp.pad(kernel, [(0, 1)] * 3 + [(0, 0)] * 2), shift=(-(n - 1),) * 3, axis=(0, 1, 2))
+    pair_hat = jnp.fft.rfftn(kernel, axes=(0, 1, 2))
+    pair_index = np.zeros((size_k, size_k), np.int64)
+    pair_index[upper_k, upper_k2] = np.arange(upper_k.size)
+    pair_index[upper_k2, upper_k] = np.arange(upper_k.size)
+    kernel_hat = pair_hat[..., pair_index, :]  # (…, k, k', c)
+    own = (sigma_s * voxels.radius * _phi(sigma_t * voxels.radius))[:, None, :] * g_l[:, None]
+
+    def apply(s):
+        field = s.reshape((n, n, n) + s.shape[1:])
+        field = jnp.pad(field, [(0, n)] * 3 + [(0, 0)] * 2)
+        field_hat = jnp.fft.rfftn(field, axes=(0, 1, 2))  # (…, l', c)
+        gathered_hat = jnp.einsum("xyzlmc,xyzmc->xyzlc", kernel_hat, field_hat)
+        gathered = jnp.fft.irfftn(gathered_hat, s=(size,) * 3, axes=(0, 1, 2))[:n, :n, :n]
+        return p_l[:, None] * gathered.reshape(s.shape).astype(s.dtype) + own * s
+
+    return apply
+
+
+def phase_terms(phase, dtype):
+    r"""(p_k, g_k) (L + 3,): the phase's Legendre coefficients $p_l$ and normalised moments
+    $g_l = 4\pi p_l/(2l+1)$, spread over `angular_basis`."""
+    p_l = phase_legendre_coefficients(phase, dtype)
+    l = jnp.arange(LEGENDRE_DEGREE + 1, dtype=dtype)
+    return basis_weights(p_l), basis_weights(4.0 * math.pi * p_l / (2.0 * l + 1.0))
+
+
+def build_medium(index, medium, media, scene, options, orders) -> SegmentedSource:
+    """The segmented source of one bounded medium with `orders` orders (≥ 2) of scattering."""
+    ((beta, absorption, phase),) = medium.components()
+    dtype = beta.dtype
+    voxels = _Voxels(medium, options.grid)
+    sigma_s = voxels.density[:, None] * beta[None, :]
+    extinction = beta + absorption
+    sigma_t = voxels.density[:, None] * extinction[None, :]
+    p_l, g_l = phase_terms(phase, dtype)
+    # How much of the l = 1 band across the light's axis is kept: all of it for mean cosines up to 0.5, none
+    # from 0.7 (see `_limit_flux`; measured against the path tracer, docs/notes/multiple.md).
+    across_weight = jnp.clip((ACROSS_FULL_UNTIL + ACROSS_RAMP - g_l[1]) / ACROSS_RAMP, 0.0, 1.0)
+    stencil = _stencil(options.grid, options.neighbours)
+    cells = VIEW_UPSAMPLING * options.grid
+    fine = _fine_centres(medium, cells)
+    toward_camera = scene.camera.position - fine
+    toward_camera = toward_camera / jnp.maximum(jnp.linalg.norm(toward_camera, axis=-1, keepdims=True), 1e-9)
+    radiance = 0.0
+    for light in scene.lights:
+        s, axes = _light_order_one(voxels, media, light, p_l)
+        if light.positional or voxels.heterogeneous:
+            gather = _gather_operator(voxels, sigma_s, sigma_t, extinction, p_l, g_l, axes,
+                                      not light.positional, stencil)
+        else:
+            gather = _convolution_operator(voxels, sigma_s, sigma_t, extinction, p_l, g_l, -light.to_light,
+                                           stencil)
+        total = jnp.zeros_like(s)
+        previous = None
+        for _ in range(orders - 1):
+            previous = s
+            s = _limit_flux(gather(s), axes, across_weight)
+            total = total + s
+        if options.tail and previous is not None:
+            total = total + _geometric_tail(s, previous, sigma_s)
+        # Coefficients at the fine cells, evaluated toward the camera from each fine cell's own centre (the
+        # direction to the camera turns fastest near it: a camera inside the fog).
+        fine_total = _upsample(total.reshape(total.shape[0], -1), options.grid, cells, dtype)
+        fine_total = fine_total.reshape((-1,) + total.shape[1:])
+        if light.positional:
+            axis = fine - light.position
+            axis = axis / jnp.maximum(jnp.linalg.norm(axis, axis=-1, keepdims=True), 1e-9)
+        else:
+            axis = -light.to_light
+        radiance = radiance + jnp.einsum("nk,nkc->nc", angular_basis(toward_camera, axis), fine_total)
+    # A truncated Legendre series (or the extrapolation to the faces) may dip below 0: radiance does not.
+    return SegmentedSource(radiance=jnp.maximum(radiance, 0.0), box_min=medium.box_min, box_max=medium.box_max, beta=beta,
+                           cells=cells, medium_index=index)
+
+
+def _fine_centres(medium, cells):
+    index = np.stack(np.meshgrid(*[np.arange(cells)] * 3, indexing="ij"), axis=-1).reshape(-1, 3)
+    spacing = (medium.box_max - medium.box_min) / cells
+    return medium.box_min + (jnp.asarray(index, medium.box_min.dtype) + 0.5) * spacing
+
+
+def _limit_flux(s, axes, across_weight):
+    r"""The l = 1 band across the light's axis, $\mathbf b_\perp$: scaled by `across_weight` and kept within
+    $|\mathbf b_\perp| \le s_0$.
+
+    Why: the full l = 1 band carries the flux of light scattered many times, which inside a box points out of
+    the lit faces, not along the light (with it the HG g = 0.5 box seen from inside is 4% off the path tracer,
+    without it 19%). But the bands l ≥ 2 are zonal: a forward-peaked phase's lobe turned off the axis is then
+    held by l = 1 alone, inconsistently with the zonal bands (HG g = 0.8: 30% too little light seen from
+    outside with the band, 10% without), so the band fades out between mean cosines 0.5 and 0.7. The bound
+    keeps $s_0 + \mathbf b_\perp\cdot\boldsymbol\omega \ge 0$, as a flux limiter does in diffusion."""
+    b = s[:, 1:4, :]
+    along = jnp.sum(b * axes[:, :, None], axis=1, keepdims=True) * axes[:, :, None]
+    across = (b - along) * across_weight
+    size = jnp.sqrt(jnp.sum(across * across, axis=1, keepdims=True))
+    bound = jnp.maximum(s[:, :1, :], 0.0)
+    scale = jnp.where(size > bound, bound / jnp.where(size > 0, size, 1.0), 1.0)
+    return jnp.concatenate([s[:, :1], along + across * scale, s[:, 4:]], axis=1)
+
+
+def _geometric_tail(last, previous, sigma_s):
+    r"""Orders beyond the last computed one, as the geometric series of its ratio to the one before:
+    $s_V\,r/(1 - r)$, $r = E_V/E_{V-1}$ per channel, $E_v = \sum_i\sigma_s(i)\,s^v_0(i)$ (the orders'
+    scattered power). High orders converge to the medium's slowest-decaying mode, so their shape is the last
+    order's and their ratio settles; r is capped at `MAX_TAIL_RATIO`."""
+    energy_last = jnp.sum(sigma_s * last[:, 0, :], axis=0)
+    energy_previous = jnp.sum(sigma_s * previous[:, 0, :], axis=0)
+    ratio = jnp.clip(energy_last / jnp.where(energy_previous > 0, energy_previous, 1.0), 0.0, MAX_TAIL_RATIO)
+    return last * (ratio / (1.0 - ratio))
+
 
 def build(scene, media, options) -> list:
-    """The sources this method contributes for the scene's media (a list of multiple.MultipleSource)."""
-    return []
+    """The sources this method contributes for the scene's media (a list of multiple.MultipleSource): one per
+    bounded medium whose resolved number of orders is at least 2 (`multiple.resolve_orders`)."""
+    from .multiple import medium_orders
+
+    if options.method != "segmented":
+        return []
+    sources = []
+    for index, medium in enumerate(media):
+        if not bounded(medium):
+            continue
+        orders = medium_orders(options, index)
+        if orders < 2:
+            continue
+        sources.append(build_medium(index, medium, media, scene, options, orders))
+    return sources

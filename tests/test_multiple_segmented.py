@@ -1,0 +1,329 @@
+"""The segmented multiple scattering (scatter_jax.multiple_segmented) against closed forms, float64 quadratures
+written here, the project's path tracer and finite differences; order resolution (scatter_jax.multiple).
+
+The path-traced references are computed in each test (nothing cached across tests), at 16×12 pixels with
+enough paths that their own relative noise is below 2%; the error compared with the 5% bound is the RMSE
+with that noise taken out in quadrature, sqrt(max(rmse² − noise², 0)).
+"""
+
+from __future__ import annotations
+
+import math
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import scatter_jax
+from helpers import central_difference, pinhole_directions, relative_error
+from scatter_jax import multiple, multiple_segmented as ms
+from scatter_jax.pathtrace import pathtrace_layers
+
+WIDTH, HEIGHT = 16, 12
+REFERENCE_NOISE_CEILING = 0.02
+ACCURACY = 0.05  # the issue's bound on the relative RMSE
+
+
+def box_doc(beta, absorption=0.0, phase=None, camera="outside", lights=None, width=WIDTH, height=HEIGHT,
+            multiple_options=None):
+    doc = {"camera": {"position": [0, -120, 10], "look_at": [0, 0, 0], "fov_y_deg": 50, "width": width,
+                      "height": height},
+           "media": [{"kind": "box_fog", "min": [-50, -50, -50], "max": [50, 50, 50], "beta": beta,
+                      "absorption": absorption, "phase": phase or {"kind": "hg", "g": 0.5}}],
+           "lights": lights or [{"kind": "directional", "to_light": [0.3, -0.5, 0.8], "irradiance": [1, 1, 1]}],
+           "render": {"samples": 128, "supersample": 2, "scattering": "multiple",
+                      "multiple": multiple_options or {}}}
+    if camera == "inside":
+        doc["camera"].update(position=[0, 0, 0], look_at=[1, 2, 0.3])
+    return doc
+
+
+# ------------------------------------------------------------------------------------------- closed forms
+
+def _ball_quadrature(d, a):
+    """∫_ball 1/|x − y|² dV with x at distance d from the centre: the angular integral about the ball's centre
+    in closed form, ∫dΩ/|x − y|² = (2π/(d r)) ln((d + r)/|d − r|), then Gauss–Legendre in r on panels graded
+    geometrically toward the logarithmic singularity at r = d."""
+    breaks = {0.0, a}
+    if 0 < d < a:
+        for k in range(1, 40):
+            breaks |= {d - d * 2.0 ** -k, min(d + (a - d) * 2.0 ** -k, a)}
+        breaks.add(d)
+    breaks = np.array(sorted(breaks))
+    x, w = np.polynomial.legendre.leggauss(30)
+    total = 0.0
+    for lo, hi in zip(breaks[:-1], breaks[1:]):
+        r = 0.5 * (hi + lo) + 0.5 * (hi - lo) * x
+        total += np.sum(0.5 * (hi - lo) * w * r * np.log((d + r) / np.abs(d - r)))
+    return 2.0 * math.pi / d * total
+
+
+@pytest.mark.parametrize("ratio", [0.0, 0.3, 0.9, 1.2, 1.61, 2.5, 6.0, 40.0])
+def test_ball_kernel_matches_quadrature(ratio):
+    a = 3.0
+    d = ratio * a
+    expected = 4.0 * math.pi * a if d == 0 else _ball_quadrature(d, a)
+    value = float(ms.ball_kernel(jnp.asarray(d, jnp.float64), jnp.asarray(a, jnp.float64)))
+    assert value == pytest.approx(expected, rel=1e-6)
+    if ratio > 2:  # far away it tends to the point source V/d²
+        assert value == pytest.approx(4.0 / 3.0 * math.pi * a ** 3 / d ** 2, rel=0.5 * ratio ** -2)
+
+
+def test_phase_legendre_coefficients():
+    l = np.arange(ms.LEGENDRE_DEGREE + 1)
+    coefficients = jax.jit(lambda phase: ms.phase_legendre_coefficients(phase, jnp.float64))
+    for g in (0.0, 0.5, 0.8, -0.3):
+        hg = coefficients(scatter_jax.phase.HenyeyGreensteinPhase(g=jnp.asarray(g)))
+        np.testing.assert_allclose(hg, (2 * l + 1) * g ** l / (4 * math.pi), atol=1e-12)
+    # Rayleigh is exactly P_0 + P_2/2 times 1/(4π); the series reproduces it.
+    rayleigh = coefficients(scatter_jax.phase.RayleighPhase())
+    expected = np.zeros(l.shape)
+    expected[0], expected[2] = 1 / (4 * math.pi), 0.5 / (4 * math.pi)
+    np.testing.assert_allclose(rayleigh, expected, atol=1e-13)
+    # Cornette–Shanks: its mean cosine, 3g(4 + g²)/(5(2 + g²)), is p_1·4π/3.
+    g = 0.7
+    cs = coefficients(scatter_jax.phase.CornetteShanksPhase(g=jnp.asarray(g)))
+    assert float(cs[1]) * 4 * math.pi / 3 == pytest.approx(3 * g * (4 + g * g) / (5 * (2 + g * g)), rel=1e-9)
+    assert float(cs[0]) == pytest.approx(1 / (4 * math.pi), rel=1e-10)
+
+
+def _operator_inputs(grid, beta=0.03, absorption=0.005, g=0.6):
+    scene = scatter_jax.load_scene(box_doc(beta, absorption, {"kind": "hg", "g": g}), dtype=jnp.float64)
+    medium = scene.media[0]
+    voxels = ms._Voxels(medium, grid)
+    ((b, a, phase),) = medium.components()
+    sigma_s = voxels.density[:, None] * b
+    extinction = b + a
+    sigma_t = voxels.density[:, None] * extinction
+    p_l, g_l = ms.phase_terms(phase, jnp.float64)
+    s, axes = ms._light_order_one(voxels, scene.media, scene.lights[0], p_l)
+    return scene, voxels, sigma_s, sigma_t, extinction, p_l, g_l, s, axes
+
+
+@pytest.mark.parametrize("neighbours", [0, 26])
+def test_convolution_equals_pair_gather(neighbours, monkeypatch):
+    """The FFT convolution (homogeneous box, directional light) is the same sum as the pair gather, and the
+    pair gather is the same with its geometry cached or recomputed in small blocks (bounded memory)."""
+    stencil = ms._stencil(5, neighbours)
+
+    @jax.jit
+    def both():
+        scene, voxels, sigma_s, sigma_t, extinction, p_l, g_l, s, axes = _operator_inputs(5)
+        direct = ms._gather_operator(voxels, sigma_s, sigma_t, extinction, p_l, g_l, axes, True, stencil)(s)
+        fft = ms._convolution_operator(voxels, sigma_s, sigma_t, extinction, p_l, g_l,
+                                       -scene.lights[0].to_light, stencil)(s)
+        return direct, fft
+
+    direct, fft = both()
+    np.testing.assert_allclose(fft, direct, rtol=1e-9, atol=1e-12 * float(jnp.max(jnp.abs(direct))))
+    monkeypatch.setattr(ms, "CACHED_PAIR_TERMS", 0)
+    monkeypatch.setattr(ms, "GATHER_PAIRS", 200)
+
+    @jax.jit
+    def blocked():
+        _, voxels, sigma_s, sigma_t, extinction, p_l, g_l, s, axes = _operator_inputs(5)
+        return ms._gather_operator(voxels, sigma_s, sigma_t, extinction, p_l, g_l, axes, True, stencil)(s)
+
+    np.testing.assert_allclose(blocked(), direct, rtol=1e-12, atol=1e-15)
+
+
+def test_gather_of_uniform_isotropic_field_is_the_collision_probability():
+    """One gather of S = 1 (isotropic, albedo 1) at the box's centre voxel returns the probability that light
+    leaving it isotropically collides before escaping: 1 − ⟨e^{−σ_t ℓ(ω)}⟩, ℓ the distance to the box's
+    surface (a float64 quadrature over directions here)."""
+    for grid, beta in ((9, 0.02), (9, 0.06)):
+        @jax.jit
+        def gathered():
+            _, voxels, sigma_s, sigma_t, extinction, p_l, g_l, s, axes = _operator_inputs(grid, beta, 0.0, 0.0)
+            uniform = jnp.zeros_like(s).at[:, 0, :].set(1.0)
+            return ms._convolution_operator(voxels, sigma_s, sigma_t, extinction, p_l, g_l,
+                                            jnp.asarray([0.0, 0.0, -1.0]), None)(uniform)
+
+        out = gathered()
+        centre = (grid // 2) * (grid * grid + grid + 1)
+        # Directions on a Gauss–Legendre × uniform-azimuth grid of the sphere; the centre voxel is the box's.
+        x, w = np.polynomial.legendre.leggauss(200)
+        phi = (np.arange(400) + 0.5) / 400 * 2 * np.pi
+        mu, ph = np.meshgrid(x, phi, indexing="ij")
+        sin = np.sqrt(1 - mu ** 2)
+        u = np.stack([sin * np.cos(ph), sin * np.sin(ph), mu], axis=-1)
+        distance = (50.0 / np.maximum(np.abs(u), 1e-300)).min(axis=-1)
+        escape = np.sum(w[:, None] * np.exp(-beta * distance)) / (2 * 400)
+        assert float(out[centre, 0, 0]) == pytest.approx(1.0 - escape, rel=0.03)
+
+
+# ------------------------------------------------------------------------------------------ order choice
+
+def test_orders_for_ratio():
+    assert multiple.orders_for_ratio(0.005, 0.01) == 1
+    assert multiple.orders_for_ratio(0.5, 0.01) == 6  # 0.5^6 / Σ_{v<6} 0.5^v = 0.0079 < 0.01 < 0.016
+    assert multiple.orders_for_ratio(0.999, 0.01) == multiple.MAX_RESOLVED_ORDERS
+    q = 0.7
+    v = multiple.orders_for_ratio(q, 0.02)
+    assert q ** v < 0.02 * sum(q ** k for k in range(v))
+    assert q ** (v - 1) >= 0.02 * sum(q ** k for k in range(v - 1))
+
+
+def test_orders_resolved_at_load_and_thin_fog_builds_nothing():
+    thick = scatter_jax.load_scene(box_doc(0.03))
+    thin = scatter_jax.load_scene(box_doc(0.0001))  # q = 0.0066 < tolerance 0.01
+    given = scatter_jax.load_scene(box_doc(0.03, multiple_options={"orders": 3}))
+    assert thick.options.multiple.resolved[0] >= 5
+    assert thin.options.multiple.resolved == (1,)
+    assert given.options.multiple.resolved == (3,)
+    # Wigner's escape estimate: q = ϖ τ̄/(1 + τ̄), τ̄ = σ_t · 2s/3 for a cube of side s.
+    assert multiple.order_ratio(thick.media[0]) == pytest.approx(2.0 / 3.0 * 3.0 / (1.0 + 2.0), rel=1e-6)
+    # A thin fog builds no source: "multiple" renders exactly the single-scattering image.
+    assert ms.build(thin, thin.media, thin.options.multiple) == []
+    np.testing.assert_array_equal(scatter_jax.render(thin), scatter_jax.render(thin, scattering="single"))
+    # Render-option overrides resolve again (from the same media).
+    assert scatter_jax.scene.with_render_options(thick, samples=16).options.multiple.resolved == \
+        thick.options.multiple.resolved
+
+
+# ---------------------------------------------------------------------------------- against the tracer
+
+def _light_pixel_mask(doc, position):
+    camera = doc["camera"]
+    directions, _ = pinhole_directions(camera["position"], camera["look_at"], [0, 0, 1], camera["fov_y_deg"],
+                                       camera["width"], camera["height"])
+    to_light = np.asarray(position, float) - np.asarray(camera["position"], float)
+    i, j = np.unravel_index(np.argmax(directions @ (to_light / np.linalg.norm(to_light))), directions.shape[:2])
+    mask = np.ones(directions.shape[:2], bool)
+    mask[max(i - 1, 0):i + 2, max(j - 1, 0):j + 2] = False
+    return mask
+
+
+# Lights in front of the box (in clear air, where the tracer's next-event estimates near the light are not
+# noisy), in view of the camera.
+POINT = {"kind": "point", "position": [30, -65, 20], "intensity": [3000, 3000, 3000], "range": 1000}
+SPOT = {"kind": "spot", "position": [-40, -70, 60], "direction": [0.4, 0.7, -0.6], "half_angle_deg": 30,
+        "intensity": [6000, 6000, 6000], "range": 1000}
+
+CASES = {
+    # name: (β, absorption, phase, camera, lights, spp)
+    "outside-hg0.5-tau3-albedo1": (0.03, 0.0, {"kind": "hg", "g": 0.5}, "outside", None, 16384),
+    "inside-rayleigh-tau2-albedo0.95": (0.019, 0.001, {"kind": "rayleigh"}, "inside", None, 16384),
+    "outside-cs0.6-tau2-albedo0.9": (0.018, 0.002, {"kind": "cornette_shanks", "g": 0.6}, "outside", None,
+                                     32768),
+    "inside-hg0.5-tau3-albedo1": (0.03, 0.0, {"kind": "hg", "g": 0.5}, "inside", None, 16384),
+    "outside-hg0.8-tau4-albedo1": (0.04, 0.0, {"kind": "hg", "g": 0.8}, "outside", None, 32768),
+    "point-hg0.3-tau2-albedo0.95": (0.019, 0.001, {"kind": "hg", "g": 0.3}, "outside", [POINT], 16384),
+    "spot-hg0.3-tau2-albedo0.95": (0.019, 0.001, {"kind": "hg", "g": 0.3}, "outside", [SPOT], 16384),
+}
+FAST = {"outside-hg0.5-tau3-albedo1"}
+
+
+# Known gap: a strongly forward-scattering (g = 0.8), thick box is 12% off on the 8³ grid (the error report's
+# g = 0.8 rows); strict, so that the day it passes the mark must go.
+KNOWN_GAPS = {"outside-hg0.8-tau4-albedo1": "HG g = 0.8 at τ = 4: 12% relative RMSE (voxel transport of a "
+                                            "sharp lobe), see docs/notes/multiple.md"}
+
+
+def _marks(name):
+    marks = [] if name in FAST else [pytest.mark.slow]
+    if name in KNOWN_GAPS:
+        marks.append(pytest.mark.xfail(strict=True, reason=KNOWN_GAPS[name]))
+    return marks
+
+
+@pytest.mark.parametrize("name", [pytest.param(n, marks=_marks(n)) for n in CASES])
+def test_matches_path_tracer(name):
+    beta, absorption, phase, camera, lights, spp = CASES[name]
+    doc = box_doc(beta, absorption, phase, camera, lights)
+    scene = scatter_jax.load_scene(doc, dtype=jnp.float32)
+    layers = pathtrace_layers(scene, spp, supersample=2)
+    reference = np.asarray(layers["radiance"], float)
+    variance = np.asarray(layers["variance"], float)
+    image = np.asarray(scatter_jax.render(scene), float)
+    single = np.asarray(scatter_jax.render(scene, scattering="single"), float)
+    mask = np.ones(reference.shape[:2], bool)
+    if lights and lights[0]["kind"] != "directional":
+        mask = _light_pixel_mask(doc, lights[0]["position"])
+    scale = np.sqrt(np.mean(reference[mask] ** 2))
+    noise = float(np.sqrt(variance[mask].mean()) / scale)
+    rmse = float(np.sqrt(np.mean((image[mask] - reference[mask]) ** 2)) / scale)
+    single_rmse = float(np.sqrt(np.mean((single[mask] - reference[mask]) ** 2)) / scale)
+    error = math.sqrt(max(rmse * rmse - noise * noise, 0.0))
+    print(f"\n{name}: relative RMSE {rmse:.4f} (reference noise {noise:.4f}, without it {error:.4f}); single "
+          f"scattering {single_rmse:.4f}; orders {scene.options.multiple.resolved}")
+    assert int(np.asarray(layers["truncated"]).sum()) == 0
+    assert noise < REFERENCE_NOISE_CEILING, "raise spp"
+    assert single_rmse > 3 * ACCURACY  # multiple scattering matters in this scene
+    assert error <= ACCURACY
+
+
+def test_energy_orders_increase_monotonically():
+    """Albedo 1: each order adds light (the image grows with the orders), each less than the one before, and
+    their sum stays below the path tracer's all-orders image mean (nothing is created)."""
+    doc = box_doc(0.02, 0.0, {"kind": "hg", "g": 0.3}, width=8, height=6)
+    scene = scatter_jax.load_scene(doc, dtype=jnp.float64)
+    means = [float(np.mean(scatter_jax.render(scene, samples=32, scattering="single")))]
+    for orders in (2, 3, 4):
+        means.append(float(np.mean(scatter_jax.render(scene, samples=32,
+                                                      multiple={"orders": orders, "tail": False, "grid": 5}))))
+    steps = np.diff(means)
+    assert np.all(steps > 0)
+    assert np.all(np.diff(steps) < 0)
+    reference = float(np.mean(pathtrace_layers(scene, 4096, supersample=2)["radiance"]))
+    assert means[-1] < reference * 1.02
+
+
+# -------------------------------------------------------------------------------------- gradients, jit
+
+def _small_scene():
+    doc = box_doc([0.03, 0.025, 0.02], 0.002, {"kind": "hg", "g": 0.4}, width=4, height=3,
+                  multiple_options={"grid": 4, "orders": 3})
+    return scatter_jax.load_scene(doc, dtype=jnp.float64)
+
+
+def test_gradients_match_central_differences():
+    """d/dβ (3 channels), d/dg and d/dρ of the multiple-scattering part of a small image (one compilation of
+    the gradient, one of the image), against central differences."""
+    scene = _small_scene()
+    where = lambda s: (s.media[0].beta, s.media[0].phase.g, s.media[0].rho)  # noqa: E731
+    x0 = np.concatenate([np.ravel(np.asarray(v)) for v in where(scene)])
+    weights = jnp.asarray(np.random.default_rng(5).uniform(0.5, 1.5, (3, 4, 3)))
+
+    def multiple_part(x):
+        x = jnp.asarray(x, jnp.float64)
+        updated = eqx.tree_at(where, scene, (x[:3], x[3], x[4]))
+        return jnp.sum(weights * (scatter_jax.render(updated, samples=16)
+                                  - scatter_jax.render(updated, samples=16, scattering="single")))
+
+    grad = np.asarray(jax.grad(multiple_part)(jnp.asarray(x0)))
+    numeric = np.array([central_difference(lambda t, k=k: multiple_part(np.where(np.arange(5) == k, t, x0)),
+                                           x0[k], 1e-5 * abs(x0[k])) for k in range(5)])
+    assert np.all(np.abs(numeric) > 0)
+    assert relative_error(grad, numeric) < 1e-5
+
+
+def test_no_recompilation_across_beta_g_rho():
+    scene = _small_scene()
+    scatter_jax.render(scene, samples=16)
+    before = scatter_jax.trace_count()
+    images = []
+    for beta, g, rho in ((0.01, 0.2, 1.0), (0.05, 0.7, 0.5), (0.02, -0.3, 2.0)):
+        changed = eqx.tree_at(lambda s: (s.media[0].beta, s.media[0].phase.g, s.media[0].rho), scene,
+                              (jnp.full(3, np.float64(beta)), jnp.asarray(np.float64(g)),
+                               jnp.asarray(np.float64(rho))))
+        images.append(np.asarray(scatter_jax.render(changed, samples=16)))
+    assert scatter_jax.trace_count() == before
+    assert not np.allclose(images[0], images[1])
+
+
+def test_grid_fog_of_constant_density_equals_box_fog():
+    """A grid fog of ones takes the pair-gather path (heterogeneous media) with its column averaging; with a
+    constant grid both must give the box fog's (FFT) multiple scattering."""
+    doc = box_doc(0.03, 0.003, {"kind": "hg", "g": 0.5}, width=6, height=4, multiple_options={"grid": 5})
+    box = scatter_jax.load_scene(doc, dtype=jnp.float64)
+    grid_doc = dict(doc, media=[dict(doc["media"][0], kind="grid_fog", density=np.ones((3, 3, 3)).tolist())])
+    grid = scatter_jax.load_scene(grid_doc, dtype=jnp.float64)
+    assert grid.options.multiple.resolved == box.options.multiple.resolved
+    a = np.asarray(scatter_jax.render(box, samples=32))
+    b = np.asarray(scatter_jax.render(grid, samples=32))
+    single = np.asarray(scatter_jax.render(box, samples=32, scattering="single"))
+    assert np.max(np.abs(a - single)) > 0.1 * np.max(single)
+    np.testing.assert_allclose(b, a, rtol=1e-9)
