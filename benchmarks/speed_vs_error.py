@@ -47,6 +47,23 @@ def scene_documents():
             "thick_fog": thick}
 
 
+def timed_render(scene, repeats, **options):
+    """`(image, median s per frame of `repeats` renders after the first, compile s)`: the first render's
+    time less that median."""
+    import scatter_jax as sj
+
+    start = time.perf_counter()
+    image = sj.render(scene, **options).block_until_ready()
+    first = time.perf_counter() - start
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        sj.render(scene, **options).block_until_ready()
+        times.append(time.perf_counter() - start)
+    median = statistics.median(times)
+    return image, median, max(first - median, 0.0)
+
+
 def worker(name, sample_counts, repeats):
     import jax
 
@@ -65,19 +82,11 @@ def worker(name, sample_counts, repeats):
     for clipping in (True, False):
         for jitter, blur in VARIANTS:
             for samples in sample_counts:
-                options = dict(samples=samples, jitter=jitter, interval_clipping=clipping, blur=blur)
-                start = time.perf_counter()
-                image = sj.render(scene, **options).block_until_ready()
-                first = time.perf_counter() - start
-                times = []
-                for _ in range(repeats):
-                    start = time.perf_counter()
-                    sj.render(scene, **options).block_until_ready()
-                    times.append(time.perf_counter() - start)
-                median = statistics.median(times)
+                image, median, compile_s = timed_render(
+                    scene, repeats, samples=samples, jitter=jitter, interval_clipping=clipping, blur=blur)
                 rows.append({"scene": name, "samples": samples, "jitter": jitter, "blur": blur is not None,
                              "interval_clipping": clipping,
-                             "scattering": "single", "time_s": median, "compile_s": max(first - median, 0.0),
+                             "scattering": "single", "time_s": median, "compile_s": compile_s,
                              "relative_rmse": float(relative_rmse(np.asarray(image, float), reference))})
                 print(json.dumps(rows[-1]), file=sys.stderr, flush=True)
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20

@@ -178,3 +178,19 @@ def test_light_validation():
     document["sky"] = {"kind": "hosek_wilkie"}
     with pytest.raises(sj.SceneError, match="lights\\[0\\] must be a directional light"):
         sj.load_scene(document)
+
+
+def test_cone_chord_near_the_apex_in_float32():
+    """A ray from 140 m passing 0.2 m from the apex (the Fig. 7c view): the float32 chord matches float64's to
+    1e-4 relative (solving the quadratic at the camera lost ~5%)."""
+    apex, axis = np.array([0.0, 0.0, 50.0]), np.array([0.2, 0.1, -1.0]) / np.linalg.norm([0.2, 0.1, -1.0])
+    origin = np.array([0.0, -140.0, 12.0])
+    target = apex + np.array([0.1, 0.0, -0.6])  # just inside the cone, below the apex
+    direction = (target - origin) / np.linalg.norm(target - origin)
+    chords = []
+    for dtype in (jnp.float32, jnp.float64):
+        t0, t1 = ray_cone(*(jnp.asarray(v, dtype) for v in (origin, direction, apex, axis)),
+                          jnp.asarray(math.cos(math.radians(18.0)), dtype), jnp.asarray(55.0, dtype))
+        chords.append(float(t1) - float(t0))
+    assert chords[1] > 0.1
+    assert chords[0] == pytest.approx(chords[1], rel=1e-4)

@@ -1,7 +1,7 @@
 """Mitsuba 3 versions of scatter_jax's box-fog scenes, for the reference comparisons.
 
-A scatter_jax scene document (one `box_fog` medium, `directional` lights, a pinhole camera, black background)
-becomes a Mitsuba scene dict for `mi.load_dict` in the `scalar_rgb` variant:
+A scatter_jax scene document (one `box_fog` medium, directional, point or spot lights, a pinhole camera, black
+background) becomes a Mitsuba scene dict for `mi.load_dict` in the `scalar_rgb` variant:
 
 - integrator `volpath` with `max_depth=2`: camera → one scattering event → light, i.e. single scattering
   in Mitsuba's depth counting (depth 1 is the directly visible emitters, of which there are none here);
@@ -9,7 +9,7 @@ becomes a Mitsuba scene dict for `mi.load_dict` in the `scalar_rgb` variant:
   pixel filter), inside the medium when the camera is inside the box;
 - the box as a `cube` (the unit cube [−1, 1]³ scaled and translated) with a `null` BSDF and a `homogeneous`
   interior: `sigma_t` = (β + absorption)·ρ, `albedo` = β/(β + absorption), per RGB channel;
-- each light as a `directional` emitter with `direction` = −to_light and the same `irradiance`.
+- each light as a Mitsuba emitter (`emitter_dict`: directional, point or spot).
 
 Phases: `hg` and `isotropic` map to Mitsuba's plugins of the same name, `rayleigh` to `rayleigh`, and
 `cornette_shanks` to a `tabphase` table. Mitsuba's `tabphase` takes its values on a uniform grid of cos θ from
@@ -143,13 +143,52 @@ def mitsuba_scene_dict(doc, max_depth=2, spp=1024, tabulate=False, reverse_table
                      "bsdf": {"type": "null"},
                      "interior": {"type": "ref", "id": "fog"}}}
     for i, light in enumerate(doc["lights"]):
-        if light["kind"] != "directional" or "angular_radius_deg" in light:
+        scene[f"light_{i}"] = emitter_dict(light, lo, hi)
+    return scene
+
+
+def emitter_dict(light, box_min, box_max):
+    """The Mitsuba emitter of a scatter_jax light lighting the box [box_min, box_max].
+
+    - `directional` (no visible disk) → `directional` with `direction` = −to_light, the same `irradiance`;
+    - `point` → `point` with the same `intensity` (W/sr);
+    - `spot` → `spot` with `cutoff_angle` = `beam_width` = half_angle_deg (Mitsuba's falloff between the two
+      angles vanishes: a hard edge) and the same `intensity` (Mitsuba's is the W/sr at the centre, constant
+      out to `beam_width`), pointed along `direction`.
+
+    Mitsuba's point and spot lights have no `range`: the light's must reach every corner of the box (for a
+    spot, its cone height along the axis must exceed every corner's), or this raises.
+    """
+    import mitsuba as mi
+
+    kind = light["kind"]
+    if kind == "directional":
+        if "angular_radius_deg" in light:
             raise ValueError("only directional lights without a visible disk")
         to_light = np.asarray(light["to_light"], float)
         to_light = to_light / np.linalg.norm(to_light)
-        scene[f"light_{i}"] = {"type": "directional", "direction": [float(-c) for c in to_light],
-                               "irradiance": {"type": "rgb", "value": _rgb(light["irradiance"])}}
-    return scene
+        return {"type": "directional", "direction": [float(-c) for c in to_light],
+                "irradiance": {"type": "rgb", "value": _rgb(light["irradiance"])}}
+    position = np.asarray(light["position"], float)
+    corners = np.array([[x, y, z] for x in (box_min[0], box_max[0]) for y in (box_min[1], box_max[1])
+                        for z in (box_min[2], box_max[2])], float) - position
+    intensity = {"type": "rgb", "value": _rgb(light["intensity"])}
+    if kind == "point":
+        if np.linalg.norm(corners, axis=1).max() >= float(light["range"]):
+            raise ValueError("the point light's range must enclose the box (Mitsuba's point has none)")
+        return {"type": "point", "position": [float(c) for c in position], "intensity": intensity}
+    if kind == "spot":
+        axis = np.asarray(light["direction"], float)
+        axis = axis / np.linalg.norm(axis)
+        if (corners @ axis).max() >= float(light["range"]):
+            raise ValueError("the spot light's range must exceed the box along its axis (Mitsuba's has none)")
+        # Any up vector not parallel to the axis: the cone is symmetric about it.
+        up = [0.0, 0.0, 1.0] if abs(axis[2]) < 0.9 else [1.0, 0.0, 0.0]
+        angle = float(light["half_angle_deg"])
+        return {"type": "spot", "intensity": intensity, "cutoff_angle": angle, "beam_width": angle,
+                "to_world": mi.ScalarTransform4f().look_at(origin=_rgb(position), target=_rgb(position + axis),
+                                                           up=up)}
+    raise ValueError(f"light kind {kind!r}")
 
 
 def render_mitsuba(doc, spp, seeds=(0, 1), **scene_options):
