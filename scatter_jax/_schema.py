@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import difflib
 import math
+import os
 import re
 
 import numpy as np
@@ -32,12 +33,15 @@ def describe(value) -> str:
 
 
 class Section:
-    def __init__(self, data: Any, path: str, dtype=None):
+    def __init__(self, data: Any, path: str, dtype=None, base_dir=None):
         if not isinstance(data, dict):
             raise SceneError(f"{path or 'scene'}: expected an object, got {describe(data)}")
         self.data = data
         self.path = path
         self.dtype = dtype  # the precision of the arrays the scene builds from this section
+        # The folder that relative file paths in the scene (`array`'s .npy files) are relative to: the scene
+        # file's; None (a scene given as a dict) means the working directory.
+        self.base_dir = base_dir
         self.normalised: dict = {}
         self._seen: set[str] = set()
 
@@ -153,7 +157,7 @@ class Section:
         if value is None and nullable:
             self.normalised[key] = None
             return None
-        sub = Section(value, self.key_path(key), self.dtype)
+        sub = Section(value, self.key_path(key), self.dtype, self.base_dir)
         self.normalised[key] = sub.normalised
         return sub
 
@@ -163,9 +167,49 @@ class Section:
             raise self.error(key, f"expected a list, got {describe(value)}")
         if len(value) < min_length:
             raise self.error(key, f"needs at least {min_length} entr{'y' if min_length == 1 else 'ies'}")
-        subs = [Section(v, f"{self.key_path(key)}[{i}]", self.dtype) for i, v in enumerate(value)]
+        subs = [Section(v, f"{self.key_path(key)}[{i}]", self.dtype, self.base_dir)
+                for i, v in enumerate(value)]
         self.normalised[key] = [s.normalised for s in subs]
         return subs
+
+    def array(self, key, default=REQUIRED, ndim=None, lo=None) -> np.ndarray:
+        """A numeric array (float64): an inline nested list, or the path of a `.npy` file relative to the
+        scene file's folder (`base_dir`). `ndim`: the required number of dimensions; every element must be
+        finite and ≥ `lo`. The normalised document keeps the value as given (the path, or the list)."""
+        value = self.raw(key, default)
+        if isinstance(value, str):
+            path = value if self.base_dir is None else os.path.join(self.base_dir, value)
+            try:
+                loaded = np.load(path, allow_pickle=False)
+            except OSError as e:
+                raise self.error(key, f"cannot read {value!r} ({e.strerror or e})") from None
+            except ValueError:  # not a .npy file, or one holding Python objects
+                raise self.error(key, f"{value!r} is not a numeric .npy file") from None
+            if not isinstance(loaded, np.ndarray):
+                raise self.error(key, f"{value!r} holds several arrays (an .npz); save one with np.save")
+        elif isinstance(value, list):
+            try:
+                loaded = np.array(value)
+            except ValueError:
+                raise self.error(key, "is a ragged nested list (every row must have the same length)") from None
+        else:
+            raise self.error(key, f"expected a nested list of numbers or a .npy path, got {describe(value)}")
+        if loaded.dtype.kind not in "iuf" or loaded.dtype == np.bool_:
+            raise self.error(key, f"expected numbers, got an array of {loaded.dtype}")
+        if ndim is not None and loaded.ndim != ndim:
+            raise self.error(key, f"expected a {ndim}-dimensional array, got shape {tuple(loaded.shape)}")
+        if loaded.size == 0:
+            raise self.error(key, f"is empty (shape {tuple(loaded.shape)})")
+        array = loaded.astype(np.float64)
+        bad = ~np.isfinite(array) if lo is None else ~(np.isfinite(array) & (array >= lo))
+        if bad.any():
+            index = tuple(int(i) for i in np.argwhere(bad)[0])
+            where = f"element [{','.join(map(str, index))}]"
+            reason = "is not finite" if not np.isfinite(array[index]) else f"is below {lo:g}"
+            raise self.error(key, f"{where} = {array[index]:g} {reason}")
+        self._check_representable(key, float(np.max(np.abs(array))))
+        self.normalised[key] = value
+        return array
 
     def finish(self):
         for key in self.data:
@@ -179,9 +223,12 @@ _TOKEN = re.compile(r"^([A-Za-z_][A-Za-z0-9_]*)?((?:\[\d+\])*)$")
 
 
 def split_key_path(path: str) -> list:
-    """`media[0].phase.g` → ['media', 0, 'phase', 'g']."""
+    """`media[0].phase.g` → ['media', 0, 'phase', 'g']; a list index may also be written `media.0.phase.g`."""
     parts: list = []
-    for token in path.split("."):
+    for position, token in enumerate(path.split(".")):
+        if position > 0 and re.fullmatch("[0-9]+", token):
+            parts.append(int(token))
+            continue
         match = _TOKEN.match(token)
         if not token or not match or not (match.group(1) or match.group(2)):
             raise SceneError(f"{path}: malformed key path")

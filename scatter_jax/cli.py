@@ -7,9 +7,11 @@ line on stderr naming the file or key and exits with status 2, with no traceback
 from __future__ import annotations
 
 import json
+import os
 import sys
 import time
 
+from . import _time_cli
 from ._command_line import ArgumentParser, run_main
 from ._schema import SceneError, set_key_path
 from .scene import parse_scene, read_scene_document
@@ -21,7 +23,8 @@ from .scene import parse_scene, read_scene_document
 def _parser():
     p = ArgumentParser(prog="scatter-render", description="Render a scatter_jax scene file.")
     p.add_argument("scene", help="scene file (JSON)")
-    p.add_argument("-o", "--output", help="output EXR (R, G, B radiance; A view transmittance; Z depth in m)")
+    p.add_argument("-o", "--output", help="output EXR (R, G, B radiance; A view transmittance; Z depth in m); "
+                                          "default out/NAME.exr and out/NAME.png for scene file NAME.json")
     p.add_argument("--png", help="also write a tone-mapped sRGB preview here")
     p.add_argument("--exposure", type=float, help="preview exposure (default: automatic, key 0.18)")
     p.add_argument("--samples", type=int, help="override render.samples")
@@ -32,6 +35,7 @@ def _parser():
     p.add_argument("--float64", action="store_true", help="render in float64")
     p.add_argument("--check", action="store_true",
                    help="validate the scene and print it with every default filled in; render nothing")
+    _time_cli.add_time_arguments(p)  # --time, --sequence, --preview, --fps
     return p
 
 
@@ -57,19 +61,29 @@ def _apply_overrides(document, args):
 def run(argv=None) -> int:
     args = _parser().parse_args(argv)
     if not args.check and not args.output:
-        raise SceneError("scatter-render: -o/--output is required (or use --check)")
+        # Without -o: out/NAME.exr and its preview out/NAME.png beside the working directory's other renders.
+        stem = os.path.splitext(os.path.basename(args.scene))[0]
+        args.output = os.path.join("out", stem + ".exr")
+        if args.png is None:
+            args.png = os.path.join("out", stem + ".png")
+        default_output_dir = "out"
+    else:
+        default_output_dir = None
     for path, suffix in ((args.output, ".exr"), (args.png, ".png")):
         if path and not path.lower().endswith(suffix):
             raise SceneError(f"{path}: expected a {suffix} file name")
+    hours = _time_cli.check_time_arguments(args)
     document = read_scene_document(args.scene)
     _apply_overrides(document, args)
+    _time_cli.apply_time_overrides(document, args, hours)
     import jax
     import jax.numpy as jnp
 
     if args.float64:
         jax.config.update("jax_enable_x64", True)
     try:
-        scene = parse_scene(document, jnp.float64 if args.float64 else jnp.float32)
+        scene = parse_scene(document, jnp.float64 if args.float64 else jnp.float32,
+                            base_dir=os.path.dirname(os.path.abspath(args.scene)))
     except SceneError as e:
         raise SceneError(f"{args.scene}: {e}") from None
     if args.check:
@@ -80,6 +94,12 @@ def run(argv=None) -> int:
     from . import io
     from .render import render_layers
 
+    if default_output_dir is not None:
+        os.makedirs(default_output_dir, exist_ok=True)  # only once the scene is known to be good
+    if hours is not None:
+        header = {"scatter_jax_version": __version__, "scene_file": str(args.scene),
+                  "radiance_units": "W m^-2 sr^-1 per channel (linear)"}
+        return _time_cli.run_sequence(args, scene, hours, header)
     start = time.perf_counter()
     layers = render_layers(scene)
     layers = {k: jax.block_until_ready(v) for k, v in layers.items()}

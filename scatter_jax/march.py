@@ -15,11 +15,10 @@ A `lax.scan` runs over the segments with (transmittance, radiance) as its carry.
 
 from __future__ import annotations
 
-import math
-
 import jax
 import jax.numpy as jnp
 
+from .geometry import first_hit, lambertian_radiance
 from .lights import equiangular_fractions
 
 # Media unbounded along a ray (height fog, plane-parallel atmosphere at the horizon) end this far from the
@@ -109,24 +108,31 @@ def _segment_boundaries(media, lights, origin, direction, t_near, t_end, samples
 
 
 def march_ray(media, lights, origin, direction, t_near, t_far, jitter, samples, sky=None, clip_to_media=True,
-              multiple=None):
+              multiple=None, geometry=(), shadow_maps=None):
     """Single-scattered radiance along one ray.
 
     **Arguments:** `media`, `lights`: tuples of prepared media and lights; `origin`, `direction` (3,), unit
     direction; `t_near`, `t_far`: the marched range (m); `jitter`: where in each segment the source is
     evaluated, in [0, 1) (0.5 = the centre); `samples`: segments per medium (static); `sky`: a prepared sky
     seen by rays that leave the scene, lit by the first light, or None; `multiple`: a
-    `multiple.MultipleSource` whose orders ≥ 2 are added to the source, or None (single scattering).
+    `multiple.MultipleSource` whose orders ≥ 2 are added to the source, or None (single scattering);
+    `geometry`: a tuple of opaque surfaces (geometry.py) that stop the ray, lit as Lambertian reflectors;
+    `shadow_maps`: per light a `shadows.ShadowMap` (its in-scattering is zero where the map says shadow) or
+    None, or None for no shadows at all (both static in structure: no surfaces, no shadow code).
 
     **Returns:** `(in_scattered (c,), transmittance (c,), depth, attenuated_background (c,))`: the radiance
     scattered into the ray (the input irradiance's units per sr), the view transmittance to the end of the
-    ray, the distance to the ground (inf where none is hit), and the background (ground, sky, the sun's
+    ray, the distance to the ground or a surface (inf where none is hit), and the background (ground,
+    surfaces, sky, the sun's
     disk) times that transmittance; their sum is the ray's radiance. A blur treats the first part only.
     """
     t_ground = jnp.asarray(jnp.inf, origin.dtype)
     for medium in media:
         t_ground = jnp.minimum(t_ground, medium.ground_distance(origin, direction))
-    t_end = jnp.minimum(jnp.minimum(t_far, t_ground), t_near + MAX_RAY_LENGTH_M)
+    t_surface = jnp.asarray(jnp.inf, origin.dtype)
+    if geometry:
+        t_surface, surface_normal, surface_albedo = first_hit(geometry, origin, direction)
+    t_end = jnp.minimum(jnp.minimum(jnp.minimum(t_far, t_ground), t_surface), t_near + MAX_RAY_LENGTH_M)
     boundaries = _segment_boundaries(media, lights, origin, direction, t_near, t_end, samples, clip_to_media)
 
     # The phase of each (light, medium component) is constant along the ray for directional lights.
@@ -142,9 +148,19 @@ def march_ray(media, lights, origin, direction, t_near, t_far, jitter, samples, 
     channels = media[0].components()[0][0].shape[0]
     dtype = origin.dtype
 
+    segments = (boundaries[:-1], boundaries[1:])
+    if multiple is not None:
+        # Orders ≥ 2 are looked up in their tables for every sample before the scan (vectorised) and enter
+        # it as a scanned input: a table lookup inside the loop body splits XLA's fused CPU loop (measured:
+        # 3× the single-scattering march; this way +1×).
+        t_a, t_b = segments
+        positions = origin + (t_a + jitter * (t_b - t_a))[:, None] * direction
+        segments = segments + (jax.vmap(lambda x: multiple.source(
+            x, direction, tuple(medium.densities(x) for medium in media)))(positions),)
+
     def step(carry, segment):
         transmittance, radiance = carry
-        t_a, t_b = segment
+        t_a, t_b = segment[:2]
         length = t_b - t_a
         position = origin + (t_a + jitter * length) * direction
         extinction = jnp.zeros((channels,), dtype)
@@ -155,36 +171,43 @@ def march_ray(media, lights, origin, direction, t_near, t_far, jitter, samples, 
             for (beta, absorption, _), density in zip(medium.components(), rho):
                 extinction = extinction + (beta + absorption) * density
         source = jnp.zeros((channels,), dtype)
-        for light, directional_weights in zip(lights, weights):
-            source = source + _light_source(media, densities, light, position, direction, directional_weights)
+        maps = shadow_maps if shadow_maps is not None else (None,) * len(lights)
+        for light, directional_weights, shadow_map in zip(lights, weights, maps):
+            contribution = _light_source(media, densities, light, position, direction, directional_weights)
+            if shadow_map is not None:
+                contribution = contribution * shadow_map.visibility(position)
+            source = source + contribution
         if multiple is not None:
-            source = source + multiple.source(position, direction, densities)
+            source = source + segment[2]
         optical_depth = extinction * length
         radiance = radiance + transmittance * source * length * _phi(optical_depth)
         transmittance = transmittance * jnp.exp(-optical_depth)
         return (transmittance, radiance), None
 
     init = (jnp.ones((channels,), dtype), jnp.zeros((channels,), dtype))
-    (transmittance, radiance), _ = jax.lax.scan(step, init, (boundaries[:-1], boundaries[1:]))
+    (transmittance, radiance), _ = jax.lax.scan(step, init, segments)
 
-    hits_ground = jnp.isfinite(t_ground) & (t_ground <= t_far)
+    hits_surface = jnp.isfinite(t_surface) & (t_surface <= t_far) & (t_surface < t_ground)
+    hits_ground = jnp.isfinite(t_ground) & (t_ground <= t_far) & ~hits_surface
     background = jnp.zeros((channels,), dtype)
+    if geometry:
+        point = origin + jnp.where(hits_surface, t_surface, 0.0) * direction
+        lit = lambertian_radiance(point, surface_normal, surface_albedo, lights, shadow_maps,
+                                  lambda x, l, d: light_transmittance(media, x, l, d))
+        background = background + jnp.where(hits_surface, lit, 0.0)
     for medium in media:
         if hasattr(medium, "ground_albedo"):
             point = origin + jnp.where(hits_ground, t_ground, 0.0) * direction
             normal = medium.ground_normal(point)
-            irradiance = jnp.zeros((channels,), dtype)
-            for light in lights:
-                to_light, arriving, distance = light.arriving(point)
-                cosine = jnp.maximum(jnp.dot(normal, to_light), 0.0)
-                transmittance_in = light_transmittance(media, point, to_light, distance if light.positional else None)
-                irradiance = irradiance + arriving * cosine * transmittance_in
-            background = background + jnp.where(hits_ground, medium.ground_albedo / math.pi * irradiance, 0.0)
-    escapes = ~jnp.isfinite(t_ground) & ~jnp.isfinite(t_far)
+            # Lit like the surfaces (and shadowed by the boxes and heightfields, where there are any).
+            lit = lambertian_radiance(point, normal, medium.ground_albedo, lights, shadow_maps,
+                                      lambda x, l, d: light_transmittance(media, x, l, d))
+            background = background + jnp.where(hits_ground, lit, 0.0)
+    escapes = ~jnp.isfinite(t_ground) & ~jnp.isfinite(t_far) & ~hits_surface
     for light in lights:
         if not light.positional:
             background = background + jnp.where(escapes, light.disk_radiance(direction), 0.0)
     if sky is not None:
         background = background + jnp.where(escapes, sky.radiance(direction, lights[0].to_light), 0.0)
-    depth = jnp.where(hits_ground, t_ground, jnp.inf)
+    depth = jnp.where(hits_ground, t_ground, jnp.where(hits_surface, t_surface, jnp.inf))
     return radiance, transmittance, depth, transmittance * background

@@ -24,6 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._schema import SceneError, split_key_path
+from .grid_fog import GridFog
 from .media import BoxFog, EarthAtmosphere, HeightFog
 from .phase import CORNETTE_SHANKS_G_RANGE, HG_G_RANGE, CornetteShanksPhase, HenyeyGreensteinPhase
 
@@ -62,7 +63,7 @@ def _resolve_path(scene, name) -> tuple[str, int, str]:
     media = scene.media
     if name in ("beta", "g", "rho", "absorption"):
         for i, medium in enumerate(media):
-            if isinstance(medium, (BoxFog, HeightFog)):
+            if isinstance(medium, (BoxFog, GridFog, HeightFog)):
                 return _resolve_path(scene, f"media[{i}].{'phase.g' if name == 'g' else name}")
         for i, medium in enumerate(media):
             if isinstance(medium, EarthAtmosphere):

@@ -9,9 +9,10 @@ next to the ray-marcher, and exists to check it (and to show what multiple scatt
 - *free flight by delta tracking* (Woodcock): a tentative collision is sampled against a majorant
   $\bar\mu(t) \ge \max_\lambda \sigma_{t,\lambda}(\mathbf x(t))$, one for all channels (a *grey* majorant),
   piecewise constant along the ray: per medium, its maximum over the medium's interval on the ray (box fog:
-  σ_t itself, so grey box fog has no null collisions) or over `MAJORANT_PIECES` pieces of it (height fog: the
-  density at each piece's lowest point; the atmosphere: each component's density at the piece's lowest
-  altitude — altitude is convex along a line — and the ozone tent's maximum over the piece's altitude range);
+  σ_t itself, so grey box fog has no null collisions; grid fog: σ_t at its densest node) or over
+  `MAJORANT_PIECES` pieces of it (height fog: the density at each piece's lowest point; the atmosphere: each
+  component's density at the piece's lowest altitude — altitude is convex along a line — and the ozone tent's
+  maximum over the piece's altitude range);
   overlapping media add;
 - *spectral tracking* (Kutz, Habel, Li and Novák 2017, "Spectral and Decomposition Tracking for Rendering
   Heterogeneous Volumes", its history-aware variant with absorption folded into the scattering weight): at a
@@ -36,7 +37,9 @@ next to the ray-marcher, and exists to check it (and to show what multiple scatt
   `render`.
 
 **Background.** Black: rays that leave the media, reach the far plane or hit an earth atmosphere's ground end
-there (the ground is treated as black: its albedo is ignored, unlike `render`'s lit ground), and a Hosek–Wilkie
+there (the ground and the scene's surfaces, `geometry`, are treated as black: their albedo is ignored, unlike
+`render`'s lit ones; boxes and heightfields do shadow the lights in next-event estimation, by an exact ray
+cast, so `render`'s shadow maps can be checked against it), and a Hosek–Wilkie
 sky is ignored (a warning says so). The sun's disk (a directional light with `angular_radius_deg`) is added to
 camera rays that escape, weighted by the view transmittance, as `render` does; scattered paths see the sun only
 through NEE (it is a delta light there, as in `render`'s in-scattering).
@@ -67,7 +70,9 @@ import jax
 import jax.numpy as jnp
 
 from . import transmittance as tr
+from .geometry import occluded
 from .march import MAX_RAY_LENGTH_M, light_transmittance
+from .grid_fog import GridFog, attach_lights
 from .media import BoxFog, EarthAtmosphere, HeightFog
 from .phase import CornetteShanksPhase, HenyeyGreensteinPhase, IsotropicPhase, RayleighPhase
 
@@ -182,6 +187,11 @@ def _medium_majorant(medium, origin, direction, t0, t1):
         (beta, absorption, _), = medium.components()
         value = _max_extinction(beta, absorption) * medium.rho
         return t0[None], t1[None], value[None]
+    if isinstance(medium, GridFog):
+        # One constant over the box: the grid's largest node value bounds its trilinear profile.
+        (beta, absorption, _), = medium.components()
+        value = _max_extinction(beta, absorption) * medium.max_density()
+        return t0[None], t1[None], value[None]
     fractions = jnp.linspace(0.0, 1.0, MAJORANT_PIECES + 1, dtype=origin.dtype)
     if isinstance(medium, HeightFog):
         # The profile falls with z, and z is linear along the ray: a piece's maximum is at its lower end.
@@ -271,12 +281,15 @@ def _coefficients(media, position):
     return sigma_t, scattering
 
 
-def _next_event(media, lights, position, direction, scattering, phases):
-    """Σ_lights E · T_light · Σ_k σ_s,k p_k(d·l) at a real collision (the radiance per unit path weight)."""
+def _next_event(media, lights, position, direction, scattering, phases, occluders=None):
+    """Σ_lights E · T_light · V_light · Σ_k σ_s,k p_k(d·l) at a real collision (the radiance per unit path
+    weight); `occluders`: per light a tuple of surfaces that may block it (an exact ray cast), or None."""
     total = 0.0
-    for light in lights:
+    for k, light in enumerate(lights):
         to_light, irradiance, distance = light.arriving(position)
         transmittance = light_transmittance(media, position, to_light, distance if light.positional else None)
+        if occluders is not None and occluders[k]:
+            transmittance = jnp.where(occluded(occluders[k], position, to_light, distance), 0.0, transmittance)
         cos_theta = jnp.dot(direction, to_light)
         phase_term = sum(sigma_s * phase(cos_theta) for sigma_s, phase in zip(scattering, phases))
         total = total + irradiance * transmittance * phase_term
@@ -300,8 +313,11 @@ class _Path(eqx.Module):
 
 
 def _trace_lanes(media, lights, origins, directions, near, far, valid, spp, max_bounces, seed, chunk,
-                 paths_per_lane, to_output):
+                 paths_per_lane, to_output, geometry=(), occluders=None):
     """Per-pixel sums over `spp` paths of each pixel's rays: (Σ L, Σ L², truncated paths, collisions).
+
+    `geometry`: opaque surfaces that end a path like the ground (black); `occluders`: per light the surfaces
+    that shadow it in next-event estimation (see `_next_event`).
 
     `origins`, `directions` (P, S, 3), `near`, `far`, `valid` (P, S): S rays per pixel, cycled by the samples.
     """
@@ -331,6 +347,8 @@ def _trace_lanes(media, lights, origins, directions, near, far, valid, spp, max_
         t_ground = jnp.asarray(jnp.inf, dtype)
         for medium in media:
             t_ground = jnp.minimum(t_ground, medium.ground_distance(origin, direction))
+        for surface in geometry:
+            t_ground = jnp.minimum(t_ground, surface.hit(origin, direction)[0])
         t_end = jnp.minimum(path.t_far, t_ground)
         tau = -jnp.log1p(-u[0])
         collides, t, majorant = _free_flight(*_majorant(media, origin, direction, path.t_start, t_end), tau)
@@ -348,7 +366,7 @@ def _trace_lanes(media, lights, origins, directions, near, far, valid, spp, max_
         counted = path.bounces < bounce_limit
         radiance = path.radiance + jnp.where(real & counted,
                                              w_real * _next_event(media, lights, position, direction,
-                                                                  scattering, phases), 0.0)
+                                                                  scattering, phases, occluders), 0.0)
         if not phases:  # purely absorbing media: nothing scatters
             scattering = [jnp.zeros((channels,), dtype)]
         choice = jnp.stack([jnp.sum(w_real * sigma_s) for sigma_s in scattering])
@@ -467,7 +485,7 @@ def _pathtrace_image(scene, seed, spp, max_bounces, supersample, chunk, paths_pe
     global _traces
     _traces += 1
     camera = scene.camera
-    media = tuple(medium.prepare() for medium in scene.media)
+    media = tuple(medium.prepare() for medium in attach_lights(scene.media, scene.lights))
     directions, near, far, valid = camera.rays(supersample)
     height, width, rays_per_pixel = near.shape
     pixels = height * width
@@ -475,9 +493,10 @@ def _pathtrace_image(scene, seed, spp, max_bounces, supersample, chunk, paths_pe
     origins = jnp.broadcast_to(camera.position, directions.shape)
     to_rgb = scene.channels_to_rgb
     to_output = (lambda radiance: radiance) if to_rgb is None else (lambda radiance: radiance @ to_rgb)
+    occluders = tuple(tuple(scene.geometry[k] for k in casters) for casters in scene.shadow_casters) or None
     sums = _trace_lanes(media, scene.lights, origins, directions, near.reshape(pixels, -1),
                         far.reshape(pixels, -1), valid.reshape(pixels, -1), spp, max_bounces, seed, chunk,
-                        paths_per_lane, to_output)
+                        paths_per_lane, to_output, scene.geometry, occluders)
     mean, variance, truncated, collisions = _statistics(*sums, spp)
     return {"radiance": mean.reshape(height, width, -1), "variance": variance.reshape(height, width, -1),
             "truncated": truncated.reshape(height, width), "collisions": collisions.reshape(height, width)}
@@ -512,7 +531,7 @@ def pathtrace(scene, spp, max_bounces=None, seed=0, chunk_rays=DEFAULT_CHUNK_LAN
 
 @eqx.filter_jit
 def _trace_rays(media, lights, origins, directions, near, far, seed, spp, max_bounces, chunk, paths_per_lane):
-    media = tuple(medium.prepare() for medium in media)
+    media = tuple(medium.prepare() for medium in attach_lights(media, lights))
     rays = origins.shape[0]
     sums = _trace_lanes(media, lights, origins[:, None, :], directions[:, None, :], near[:, None],
                         far[:, None], jnp.ones((rays, 1), bool), spp, max_bounces, seed, chunk, paths_per_lane,

@@ -15,10 +15,12 @@ import jax
 import jax.numpy as jnp
 
 from . import noise
-from .blur import bilateral_blur
+from .blur import bilateral_blur, light_guide
+from .grid_fog import attach_lights
 from .march import MAX_RAY_LENGTH_M, march_ray
 from .multiple import prepare_multiple
 from .scene import Scene, with_render_options
+from .shadows import build_shadow_maps
 
 _traces = 0
 
@@ -39,30 +41,35 @@ def _jitter_offsets(options, height, width, dtype):
 
     The paper's jitter (sec. III.D) shifts a pixel's sample positions by less than one step; it turns the
     banding of few samples into noise. The same offset serves all of a pixel's sub-pixel rays. The texture
-    depends only on static options, so it is a constant of the compiled render.
+    is made in numpy and passed to the compiled render as an array, so the frames of a sequence
+    (`render.frame`, whose golden-ratio offsets keep it free of flicker) share one compilation.
     """
     texture = noise.jitter_texture(options.jitter, height, width, options.seed, options.frame)
     return jnp.asarray(texture, dtype)
 
 
 @eqx.filter_jit
-def _render_layers(scene: Scene):
+def _render_layers(scene: Scene, jitter_texture):
     global _traces
     _traces += 1
     options = scene.options
     camera = scene.camera
-    media = tuple(medium.prepare() for medium in scene.media)
+    # Grid fogs with precomputed light columns tabulate them toward these lights (see grid_fog).
+    media = tuple(medium.prepare() for medium in attach_lights(scene.media, scene.lights))
     sky = None if scene.sky is None else scene.sky.prepare(scene.lights[0].to_light)
     # Tables of the light scattered more than once: built once per frame, constants of every ray's march.
     multiple = prepare_multiple(scene, media)
+    # Shadow maps (sec. III.E): ray-cast once per frame from each light that has casters; None where none.
+    shadow_maps = (build_shadow_maps(scene.geometry, scene.lights, scene.shadow_casters,
+                                     scene.shadow_map_resolutions) if scene.geometry else None)
     directions, near, far, valid = camera.rays(options.supersample)
     height, width, subsamples = near.shape
-    jitter = jnp.broadcast_to(_jitter_offsets(options, height, width, near.dtype)[..., None], near.shape)
+    jitter = jnp.broadcast_to(jitter_texture.astype(near.dtype)[..., None], near.shape)
 
     def one_ray(ray):
         direction, t_near, t_far, offset = ray
         return march_ray(media, scene.lights, camera.position, direction, t_near, t_far, offset,
-                         options.samples, sky, options.interval_clipping, multiple)
+                         options.samples, sky, options.interval_clipping, multiple, scene.geometry, shadow_maps)
 
     rays = (directions.reshape(-1, 3), near.reshape(-1), far.reshape(-1), jitter.reshape(-1))
     chunk = options.chunk_rays or default_chunk_rays()
@@ -77,14 +84,26 @@ def _render_layers(scene: Scene):
     radiance = radiance.reshape(height, width, subsamples, channels).mean(axis=2)
     background = background.reshape(height, width, subsamples, channels).mean(axis=2)
     transmittance = transmittance.reshape(height, width, subsamples, channels).mean(axis=(2, 3))
+    modulation = None
+    if options.blur_sigma_px > 0 and options.blur_light_sigma > 0:
+        # The light guide of each ray up to where its march ended (ground, geometry, far plane), averaged
+        # over the pixel like the radiance it demodulates.
+        ends = jnp.minimum(jnp.minimum(far.reshape(-1), depth), near.reshape(-1) + MAX_RAY_LENGTH_M)
+        modulation = jax.lax.map(
+            lambda ray: light_guide(media, scene.lights, camera.position, *ray),
+            (directions.reshape(-1, 3), near.reshape(-1), ends), batch_size=chunk)
+        modulation = jnp.where(valid, modulation, 0.0).reshape(height, width, subsamples).mean(axis=2)
     depth = depth.reshape(height, width, subsamples).min(axis=2)
     if options.blur_sigma_px > 0:
         # Rays that leave the scene count as one far depth (MAX_RAY_LENGTH_M) for the depth term.
         guide = jnp.minimum(depth, MAX_RAY_LENGTH_M)
-        radiance = bilateral_blur(radiance, guide, options.blur_sigma_px, options.blur_depth_sigma_m)
+        radiance = bilateral_blur(radiance, guide, options.blur_sigma_px, options.blur_depth_sigma_m,
+                                  modulation, options.blur_light_sigma if modulation is not None else None)
     radiance = radiance + background
     if scene.channels_to_rgb is not None:
         radiance = radiance @ scene.channels_to_rgb
+    if scene.composite is not None:  # colour synthesis (Eq. 25–27), after the physical radiance is formed
+        radiance = scene.composite(scene, media, sky, radiance, background, depth)
     return {"radiance": radiance, "transmittance": transmittance, "depth": depth}
 
 
@@ -93,11 +112,16 @@ def render_layers(scene: Scene, **render_options) -> dict:
 
     Radiance is linear (no exposure or tone-map), in the lights' irradiance units per steradian.
     Transmittance is the view ray's, averaged over channels (0 where the ray hits nothing visible through a
-    fisheye's border). Depth is the distance (m) to the ground, inf where the ray leaves the scene.
+    fisheye's border). Depth is the distance (m) to the ground or the first surface (`geometry`), inf where the ray
+    leaves the scene.
     Keyword arguments override `render.*` keys (`samples=256`, `supersample=2`, ...).
     """
     scene = with_render_options(scene, **render_options)
-    return _render_layers(dataclasses.replace(scene, document=None))
+    options = scene.options
+    texture = _jitter_offsets(options, scene.camera.height, scene.camera.width, scene.camera.position.dtype)
+    # The frame index only chooses the texture: leave it out of the static options (no recompilation).
+    static = dataclasses.replace(options, frame=0)
+    return _render_layers(dataclasses.replace(scene, document=None, options=static), texture)
 
 
 def render(scene: Scene, **render_options) -> jax.Array:

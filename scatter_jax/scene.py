@@ -21,10 +21,15 @@ import numpy as np
 
 from . import spectral
 from ._schema import REQUIRED, SceneError, Section, describe
+from . import solar
 from .camera import Camera
+from .composite import Composite, parse_composite
+from .geometry import Box, Ground, Heightfield
 from .lights import SUN_IRRADIANCE_RGB, DirectionalLight, PointLight, SpotLight
+from .grid_fog import GridFog
 from .media import BoxFog, EarthAtmosphere, HeightFog
-from .multiple import MULTIPLE_METHODS, MultipleOptions
+from .multiple import MULTIPLE_METHODS, MultipleOptions, resolve_orders
+from .shadows import DEFAULT_RESOLUTION as DEFAULT_SHADOW_MAP_RESOLUTION, shadow_casters
 from .sky import HosekWilkieSky, spectral_resampling
 from .phase import (CORNETTE_SHANKS_G_RANGE, HG_G_RANGE, CornetteShanksPhase, HenyeyGreensteinPhase,
                     IsotropicPhase, RayleighPhase)
@@ -46,7 +51,8 @@ EARTH_GROUND_ALBEDO = 0.1
 SCATTERING_MODES = ("single", "multiple")
 JITTER_MODES = ("none", "bayer", "white", "blue")
 CAMERA_KINDS = ("pinhole", "fisheye", "equirectangular")
-MEDIUM_KINDS = ("box_fog", "height_fog", "earth_atmosphere")
+GEOMETRY_KINDS = ("ground", "box", "heightfield")
+MEDIUM_KINDS = ("box_fog", "grid_fog", "height_fog", "earth_atmosphere")
 LIGHT_KINDS = ("directional", "point", "spot")
 PHASE_KINDS = ("isotropic", "rayleigh", "hg", "cornette_shanks")
 
@@ -65,6 +71,7 @@ class RenderOptions:
     chunk_rays: int = 0  # 0: automatic (render.default_chunk_rays)
     blur_sigma_px: float = 0.0  # 0: no blur
     blur_depth_sigma_m: float = 1.0
+    blur_light_sigma: float = 0.0  # > 0: demodulate the blur by the light guide (blur.light_guide)
     interval_clipping: bool = True  # False: march each medium over the whole near–far range (benchmarks)
     multiple: MultipleOptions = MultipleOptions()  # render.multiple; used when scattering is "multiple"
 
@@ -80,6 +87,13 @@ class Scene(eqx.Module):
     sky: HosekWilkieSky | None = None
     # The scene document with every default filled in (not part of what a render traces).
     document: dict | None = None
+    # Opaque surfaces (geometry.py), and per light the indices of those that can shadow it and the
+    # resolution of its shadow map (shadows.py); both decided at load time, so static.
+    geometry: tuple = ()
+    shadow_casters: tuple = eqx.field(static=True, default=())
+    shadow_map_resolutions: tuple = eqx.field(static=True, default=())
+    # The colour-synthesis stage after the physical render (composite.py, the paper's Eq. 25–27); None: none.
+    composite: Composite | None = None
 
     @property
     def sha256(self) -> str:
@@ -143,6 +157,22 @@ def _box_fog(s: Section, ch):
     beta, absorption, rho, phase = _fog_common(s, ch)
     return BoxFog(box_min=jnp.asarray(lo, s.dtype), box_max=jnp.asarray(hi, s.dtype), beta=beta,
                   absorption=absorption, rho=rho, phase=phase)
+
+
+def _grid_fog(s: Section, ch):
+    lo = s.vector3("min")
+    hi = s.vector3("max")
+    for axis, (a, b) in enumerate(zip(lo, hi)):
+        if not b > a:
+            raise s.error("max", f"must exceed min on every axis (axis {'xyz'[axis]}: {b:g} <= {a:g}); "
+                                 "the box is empty")
+    # Node-centred, (nx, ny, nz): see `grid_fog`; its shape is static (a new shape recompiles).
+    density = s.array("density", ndim=3, lo=0.0)
+    beta, absorption, rho, phase = _fog_common(s, ch)
+    light_columns = s.choice("light_columns", ("exact", "precomputed"), "exact")
+    return GridFog(box_min=jnp.asarray(lo, s.dtype), box_max=jnp.asarray(hi, s.dtype),
+                   density=jnp.asarray(density, s.dtype), beta=beta, absorption=absorption, rho=rho,
+                   phase=phase, light_columns=light_columns)
 
 
 def _height_fog(s: Section, ch):
@@ -302,17 +332,22 @@ def parse_render_options(s: Section) -> RenderOptions:
     chunk = s.number("chunk_rays", 0, lo=0, integer=True)
     clipping = s.boolean("interval_clipping", True)
     blur = s.section("blur", None, nullable=True)
-    blur_sigma, blur_depth_sigma = 0.0, 1.0
+    blur_sigma, blur_depth_sigma, blur_light_sigma = 0.0, 1.0, 0.0
     if blur is not None:
         blur_sigma = blur.number("sigma", 1.0, lo=0.0, hi=32.0, lo_open=True)
         blur_depth_sigma = blur.number("depth_sigma", 1.0, lo=0.0, lo_open=True)
+        blur_light_sigma = blur.number("light_sigma", 0.0, lo=0.0)
+        if blur_light_sigma > 0 and scattering != "single":
+            # The guide models single scattering only: multiple scattering outside it would be zeroed.
+            raise blur.error("light_sigma", 'demodulation by the light guide needs render.scattering "single"')
         blur.finish()
     multiple = _multiple_options(s.section("multiple", {}))
     s.finish()
     return RenderOptions(samples=samples, scattering=scattering, supersample=supersample, jitter=jitter,
                          seed=seed, frame=frame, spectral_wavelengths=wavelengths, chunk_rays=chunk,
                          interval_clipping=clipping, blur_sigma_px=blur_sigma,
-                         blur_depth_sigma_m=blur_depth_sigma, multiple=multiple)
+                         blur_depth_sigma_m=blur_depth_sigma, blur_light_sigma=blur_light_sigma,
+                         multiple=multiple)
 
 
 def _multiple_options(s: Section) -> MultipleOptions:
@@ -323,17 +358,54 @@ def _multiple_options(s: Section) -> MultipleOptions:
         grid=s.number("grid", defaults.grid, lo=2, hi=128, integer=True),
         neighbours=s.number("neighbours", defaults.neighbours, lo=0, integer=True),
         tolerance=s.number("tolerance", defaults.tolerance, lo=0.0, hi=1.0, lo_open=True),
-        directions=s.number("directions", defaults.directions, lo=4, hi=4096, integer=True))
+        directions=s.number("directions", defaults.directions, lo=4, hi=4096, integer=True),
+        tail=s.boolean("tail", defaults.tail))
     s.finish()
     return options
 
 
-_MEDIUM_PARSERS = {"box_fog": _box_fog, "height_fog": _height_fog, "earth_atmosphere": _earth_atmosphere}
+def _surface(s: Section, ch: _Channels):
+    kind = s.choice("kind", GEOMETRY_KINDS)
+    dt = s.dtype
+    albedo = ch.from_rgb(s.colour("albedo", 0.3, hi=1.0))
+    if kind == "ground":
+        surface = Ground(height_m=_scalar(s, "height", 0.0), albedo=albedo)
+    elif kind == "box":
+        lo, hi = s.vector3("min"), s.vector3("max")
+        for axis, (a, b) in enumerate(zip(lo, hi)):
+            if not b > a:
+                raise s.error("max", f"must exceed min on every axis (axis {'xyz'[axis]}: {b:g} <= {a:g})")
+        surface = Box(box_min=jnp.asarray(lo, dt), box_max=jnp.asarray(hi, dt), albedo=albedo)
+    else:
+        origin = s.vector3("origin")
+        size = s.raw("size")
+        if not (isinstance(size, list) and len(size) == 2 and all(isinstance(x, (int, float)) and
+                                                                 not isinstance(x, bool) for x in size)):
+            raise s.error("size", f"expected [size_x, size_y] in metres, got {describe(size)}")
+        if not all(math.isfinite(x) and x > 0 for x in size):
+            raise s.error("size", f"{describe(size)}: both sizes must be finite and > 0")
+        s.normalised["size"] = [float(x) for x in size]
+        # (ny, nx): row j at y0 + j·size_y/(ny − 1); its shape is static (a new shape recompiles).
+        heights = s.array("heights", ndim=2)
+        if min(heights.shape) < 2:
+            raise s.error("heights", f"needs at least 2×2 values (a grid of cells), got shape {heights.shape}")
+        surface = Heightfield(origin=jnp.asarray(origin, dt), size=jnp.asarray(size, dt),
+                              heights=jnp.asarray(heights, dt), albedo=albedo)
+    s.finish()
+    return surface
 
 
-def parse_scene(document: dict, dtype=jnp.float32) -> Scene:
-    """Validate a scene document and build the `Scene` (raises `SceneError` naming the key path)."""
-    root = Section(copy.deepcopy(document), "", dtype)
+_MEDIUM_PARSERS = {"box_fog": _box_fog, "grid_fog": _grid_fog, "height_fog": _height_fog,
+                   "earth_atmosphere": _earth_atmosphere}
+
+
+def parse_scene(document: dict, dtype=jnp.float32, base_dir=None) -> Scene:
+    """Validate a scene document and build the `Scene` (raises `SceneError` naming the key path).
+
+    `base_dir`: the folder that relative file paths in the document (.npy arrays) are relative to, normally
+    the scene file's; None: the working directory.
+    """
+    root = Section(copy.deepcopy(document), "", dtype, base_dir)
     render_section = root.section("render", {})
     options = parse_render_options(render_section)
     wavelengths = spectral.wavelengths_nm(options.spectral_wavelengths) if options.spectral_wavelengths else None
@@ -349,16 +421,37 @@ def parse_scene(document: dict, dtype=jnp.float32) -> Scene:
         s.finish()
     if sum(isinstance(m, EarthAtmosphere) for m in media) > 1:
         raise SceneError("media: at most one earth_atmosphere per scene")
+    # `render.multiple.orders: 0` becomes a static number per medium, from the media's values now (only
+    # under multiple scattering: a single-scattering render's compiled structure does not depend on values).
+    if options.scattering == "multiple":
+        options = replace(options, multiple=resolve_orders(options.multiple, media))
 
-    lights = []
+    # A `time` section sets the sun (the first directional light's to_light) before the lights are read.
+    time_section = root.section("time", None, nullable=True)
+    clock = None if time_section is None else solar.parse_time_section(time_section)
+    if clock is not None:
+        solar.set_sun_in_document(root.data, clock)
+    lights, resolutions = [], []
     for s in root.items("lights", min_length=1):
+        resolution = s.number("shadow_map_resolution", DEFAULT_SHADOW_MAP_RESOLUTION, lo=0, hi=8192, integer=True)
+        if 0 < resolution < 8:
+            raise s.error("shadow_map_resolution", f"{resolution} is below 8 texels (0: the light casts no shadows)")
+        resolutions.append(resolution)
         lights.append(_light(s, ch))
+    geometry = tuple(_surface(s, ch) for s in root.items("geometry", []))
+    # A resolution of 0 turns the light's shadows off: no map, no lookups, surfaces unshadowed from it.
+    casters = tuple(shadow_casters(light, geometry) if resolution else ()
+                    for light, resolution in zip(lights, resolutions))
     sky_section = root.section("sky", None, nullable=True)
     sky = None if sky_section is None else _sky(sky_section, lights, wavelengths)
+    composite_section = root.section("composite", None, nullable=True)
+    composite = None if composite_section is None else \
+        parse_composite(composite_section, lights, camera, clock, dtype)
     root.finish()
     to_rgb = None if wavelengths is None else jnp.asarray(spectral.spectral_to_linear_srgb(wavelengths), dtype)
     return Scene(camera=camera, media=tuple(media), lights=tuple(lights), options=options,
-                 channels_to_rgb=to_rgb, sky=sky, document=root.normalised)
+                 channels_to_rgb=to_rgb, sky=sky, document=root.normalised, geometry=geometry,
+                 shadow_casters=casters, shadow_map_resolutions=tuple(resolutions), composite=composite)
 
 
 def read_scene_document(path: str | os.PathLike) -> dict:
@@ -377,16 +470,18 @@ def read_scene_document(path: str | os.PathLike) -> dict:
     return document
 
 
-def load_scene(source, dtype=jnp.float32) -> Scene:
+def load_scene(source, dtype=jnp.float32, base_dir=None) -> Scene:
     """A `Scene` from a file path or a scene dict. `dtype` sets the precision of every traced number.
 
-    Errors raise `SceneError` (a `ValueError`) with one line; for a file, prefixed with its path.
+    Relative .npy paths in a scene file are relative to its folder; in a dict, to `base_dir` (default: the
+    working directory). Errors raise `SceneError` (a `ValueError`) with one line; for a file, prefixed with
+    its path.
     """
     if isinstance(source, dict):
-        return parse_scene(source, dtype)
+        return parse_scene(source, dtype, base_dir)
     document = read_scene_document(source)
     try:
-        return parse_scene(document, dtype)
+        return parse_scene(document, dtype, os.path.dirname(os.path.abspath(source)))
     except SceneError as e:
         raise SceneError(f"{source}: {e}") from None
 
@@ -402,4 +497,13 @@ def with_render_options(scene: Scene, **overrides) -> Scene:
     document.pop("spectral", None)
     options = parse_render_options(Section(document, "render"))
     options = replace(options, spectral_wavelengths=scene.options.spectral_wavelengths)
+    if options.scattering == "multiple":
+        loaded = scene.options.multiple
+        if (scene.options.scattering == "multiple"
+                and replace(options.multiple, resolved=loaded.resolved) == loaded):
+            # The same multiple-scattering options: keep the orders chosen at load time, so that a fit
+            # calling render(scene_with_new_beta, samples=...) does not re-choose them and recompile.
+            options = replace(options, multiple=loaded)
+        else:
+            options = replace(options, multiple=resolve_orders(options.multiple, scene.media))
     return dataclasses.replace(scene, options=options)

@@ -31,6 +31,20 @@ def scene_file(tmp_path):
     return path
 
 
+def test_render_without_output_writes_out_name(tmp_path, scene_file):
+    """`scatter-render NAME.json` alone writes out/NAME.exr and out/NAME.png under the working directory."""
+    result = run_cli(scene_file, cwd=tmp_path)
+    assert result.returncode == 0, result.stderr
+    radiance = io.read_exr(tmp_path / "out" / "scene.exr")["radiance"]
+    assert radiance.shape == (6, 8, 3) and np.all(np.isfinite(radiance)) and radiance.max() > 0
+    assert (tmp_path / "out" / "scene.png").stat().st_size > 0
+
+
+def test_bad_scene_without_output_creates_nothing(tmp_path):
+    result = run_cli(tmp_path / "missing.json", cwd=tmp_path)
+    assert result.returncode == 2 and not (tmp_path / "out").exists()
+
+
 def test_render_writes_exr_and_png(tmp_path, scene_file):
     out = tmp_path / "out.exr"
     png = tmp_path / "out.png"
