@@ -23,12 +23,13 @@ demo: $(VENV)/.installed-base
 	@mkdir -p out
 	$(BIN)/scatter-render data/scenes/default.json -o out/demo.exr --png out/demo.png
 
-# The fast suite plus the slow tests CI keeps (those marked `slow and ci`).
+# The fast suite plus the slow tests CI keeps (those marked `slow and ci`), one worker per core
+# (pytest-xdist): most of a test's time is XLA compiling, which runs on one thread.
 test: $(VENV)/.installed-test
-	$(BIN)/python -m pytest -q -m "not slow or ci"
+	$(BIN)/python -m pytest -q -n auto -m "not slow or ci"
 
 test-all: $(VENV)/.installed-test
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n auto
 
 clean:
 	rm -rf $(VENV) out
