@@ -231,10 +231,16 @@ class _UnitSun(eqx.Module):
 
 def _bilinear_rows(table, x, cos_zenith):
     """Bilinear lookup in `table` (n_x, n_mu, …) at row coordinate x ∈ [0, 1] and μ ∈ [−1, 1] (clamped)."""
-    n_x, n_mu = table.shape[0], table.shape[1]
+    n_x = table.shape[0]
     u = jnp.clip(x, 0.0, 1.0) * (n_x - 1)
     i = jnp.clip(jnp.floor(u).astype(jnp.int32), 0, n_x - 2)
     fi = u - i
+    return _lerp_rows_and_cos_zenith(table, i, fi, cos_zenith)
+
+
+def _lerp_rows_and_cos_zenith(table, i, fi, cos_zenith):
+    """Bilinear in `table` between rows i, i + 1 (weight fi of the second) and over μ ∈ [−1, 1] (clamped)."""
+    n_mu = table.shape[1]
     v = jnp.clip(0.5 * (cos_zenith + 1.0), 0.0, 1.0) * (n_mu - 1)
     j = jnp.clip(jnp.floor(v).astype(jnp.int32), 0, n_mu - 2)
     fj = v - j
@@ -291,13 +297,7 @@ class AltitudeLUT(eqx.Module):
         stacked = self.stacked if self.stacked is not None else jnp.concatenate(self.tables)
         i = jnp.clip(jnp.floor(row).astype(jnp.int32), first_row, last_row)
         fi = row - i
-        n_mu = stacked.shape[1]
-        v = jnp.clip(0.5 * (cos_zenith + 1.0), 0.0, 1.0) * (n_mu - 1)
-        j = jnp.clip(jnp.floor(v).astype(jnp.int32), 0, n_mu - 2)
-        fj = v - j
-        low = stacked[i, j] * (1.0 - fj) + stacked[i, j + 1] * fj
-        high = stacked[i + 1, j] * (1.0 - fj) + stacked[i + 1, j + 1] * fj
-        return low * (1.0 - fi) + high * fi
+        return _lerp_rows_and_cos_zenith(stacked, i, fi, cos_zenith)
 
 
 def _layered_frame(media):

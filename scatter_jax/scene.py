@@ -147,25 +147,26 @@ def _fog_common(s: Section, ch: _Channels):
     return beta, absorption, rho, _phase(phase_section)
 
 
-def _box_fog(s: Section, ch):
+def _box_bounds(s: Section):
+    """A fog box's `min` and `max` corners (m), `max` above `min` on every axis."""
     lo = s.vector3("min")
     hi = s.vector3("max")
     for axis, (a, b) in enumerate(zip(lo, hi)):
         if not b > a:
             raise s.error("max", f"must exceed min on every axis (axis {'xyz'[axis]}: {b:g} <= {a:g}); "
                                  "the box is empty")
+    return lo, hi
+
+
+def _box_fog(s: Section, ch):
+    lo, hi = _box_bounds(s)
     beta, absorption, rho, phase = _fog_common(s, ch)
     return BoxFog(box_min=jnp.asarray(lo, s.dtype), box_max=jnp.asarray(hi, s.dtype), beta=beta,
                   absorption=absorption, rho=rho, phase=phase)
 
 
 def _grid_fog(s: Section, ch):
-    lo = s.vector3("min")
-    hi = s.vector3("max")
-    for axis, (a, b) in enumerate(zip(lo, hi)):
-        if not b > a:
-            raise s.error("max", f"must exceed min on every axis (axis {'xyz'[axis]}: {b:g} <= {a:g}); "
-                                 "the box is empty")
+    lo, hi = _box_bounds(s)
     # Node-centred, (nx, ny, nz): see `grid_fog`; its shape is static (a new shape recompiles).
     density = s.array("density", ndim=3, lo=0.0)
     beta, absorption, rho, phase = _fog_common(s, ch)
