@@ -148,6 +148,7 @@ def march_ray(media, lights, origin, direction, t_near, t_far, jitter, samples, 
     channels = media[0].components()[0][0].shape[0]
     dtype = origin.dtype
 
+    maps = shadow_maps if shadow_maps is not None else (None,) * len(lights)
     segments = (boundaries[:-1], boundaries[1:])
     if multiple is not None:
         # Orders ≥ 2 are looked up in their tables for every sample before the scan (vectorised) and enter
@@ -171,7 +172,6 @@ def march_ray(media, lights, origin, direction, t_near, t_far, jitter, samples, 
             for (beta, absorption, _), density in zip(medium.components(), rho):
                 extinction = extinction + (beta + absorption) * density
         source = jnp.zeros((channels,), dtype)
-        maps = shadow_maps if shadow_maps is not None else (None,) * len(lights)
         for light, directional_weights, shadow_map in zip(lights, weights, maps):
             contribution = _light_source(media, densities, light, position, direction, directional_weights)
             if shadow_map is not None:
@@ -190,10 +190,14 @@ def march_ray(media, lights, origin, direction, t_near, t_far, jitter, samples, 
     hits_surface = jnp.isfinite(t_surface) & (t_surface <= t_far) & (t_surface < t_ground)
     hits_ground = jnp.isfinite(t_ground) & (t_ground <= t_far) & ~hits_surface
     background = jnp.zeros((channels,), dtype)
+
+    def transmittance_to_light(x, to_light, distance):
+        return light_transmittance(media, x, to_light, distance)
+
     if geometry:
         point = origin + jnp.where(hits_surface, t_surface, 0.0) * direction
         lit = lambertian_radiance(point, surface_normal, surface_albedo, lights, shadow_maps,
-                                  lambda x, l, d: light_transmittance(media, x, l, d))
+                                  transmittance_to_light)
         background = background + jnp.where(hits_surface, lit, 0.0)
     for medium in media:
         if hasattr(medium, "ground_albedo"):
@@ -201,7 +205,7 @@ def march_ray(media, lights, origin, direction, t_near, t_far, jitter, samples, 
             normal = medium.ground_normal(point)
             # Lit like the surfaces (and shadowed by the boxes and heightfields, where there are any).
             lit = lambertian_radiance(point, normal, medium.ground_albedo, lights, shadow_maps,
-                                      lambda x, l, d: light_transmittance(media, x, l, d))
+                                      transmittance_to_light)
             background = background + jnp.where(hits_ground, lit, 0.0)
     escapes = ~jnp.isfinite(t_ground) & ~jnp.isfinite(t_far) & ~hits_surface
     for light in lights:

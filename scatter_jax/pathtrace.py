@@ -70,7 +70,7 @@ import jax
 import jax.numpy as jnp
 
 from . import transmittance as tr
-from .geometry import occluded
+from .geometry import first_hit, occluded
 from .march import MAX_RAY_LENGTH_M, light_transmittance
 from .grid_fog import GridFog, attach_lights
 from .media import BoxFog, EarthAtmosphere, HeightFog
@@ -347,8 +347,8 @@ def _trace_lanes(media, lights, origins, directions, near, far, valid, spp, max_
         t_ground = jnp.asarray(jnp.inf, dtype)
         for medium in media:
             t_ground = jnp.minimum(t_ground, medium.ground_distance(origin, direction))
-        for surface in geometry:
-            t_ground = jnp.minimum(t_ground, surface.hit(origin, direction)[0])
+        if geometry:
+            t_ground = jnp.minimum(t_ground, first_hit(geometry, origin, direction)[0])
         t_end = jnp.minimum(path.t_far, t_ground)
         tau = -jnp.log1p(-u[0])
         collides, t, majorant = _free_flight(*_majorant(media, origin, direction, path.t_start, t_end), tau)

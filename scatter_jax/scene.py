@@ -148,7 +148,7 @@ def _fog_common(s: Section, ch: _Channels):
 
 
 def _box_bounds(s: Section):
-    """A fog box's `min` and `max` corners (m), `max` above `min` on every axis."""
+    """A box's `min` and `max` corners (m), `max` above `min` on every axis (fog boxes and geometry)."""
     lo = s.vector3("min")
     hi = s.vector3("max")
     for axis, (a, b) in enumerate(zip(lo, hi)):
@@ -372,10 +372,7 @@ def _surface(s: Section, ch: _Channels):
     if kind == "ground":
         surface = Ground(height_m=_scalar(s, "height", 0.0), albedo=albedo)
     elif kind == "box":
-        lo, hi = s.vector3("min"), s.vector3("max")
-        for axis, (a, b) in enumerate(zip(lo, hi)):
-            if not b > a:
-                raise s.error("max", f"must exceed min on every axis (axis {'xyz'[axis]}: {b:g} <= {a:g})")
+        lo, hi = _box_bounds(s)
         surface = Box(box_min=jnp.asarray(lo, dt), box_max=jnp.asarray(hi, dt), albedo=albedo)
     else:
         origin = s.vector3("origin")
