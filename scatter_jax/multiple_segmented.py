@@ -77,7 +77,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .march import light_transmittance
+from .march import _phi, light_transmittance
 from .media import BoxFog
 from .multiple import MultipleSource
 
@@ -165,13 +165,6 @@ def ball_kernel(distance, radius):
         series = series + 4.0 * power / (4.0 * k * k - 1.0)
         power = power * x2
     return jnp.where(far, math.pi * d_far * series, closed)
-
-
-def _phi(y):
-    """(1 − e^{−y})/y, stable at y → 0."""
-    small = y < 1e-4
-    y_safe = jnp.where(small, 1.0, y)
-    return jnp.where(small, 1.0 - 0.5 * y + y * y / 6.0, -jnp.expm1(-y_safe) / y_safe)
 
 
 class _Voxels:
