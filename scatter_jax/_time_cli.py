@@ -93,7 +93,7 @@ def run_sequence(args, scene, hours, header: dict) -> int:
         images = [io.to_srgb8(r, exposure) for r in radiances]
         if args.png:
             for i, image in enumerate(images):
-                _write_srgb_png(numbered(args.png, i), image)
+                io.write_srgb8_png(numbered(args.png, i), image)
             written.append(f"{numbered(args.png, 0)} …")
         if args.preview:
             write_gif(args.preview, images, args.fps)
@@ -114,14 +114,6 @@ def fixed_exposure(radiances) -> float:
 
     luminance = [float(np.nanmean(np.asarray(r, float) @ np.array([0.2126, 0.7152, 0.0722]))) for r in radiances]
     return io.auto_exposure(radiances[int(np.argmax(luminance))])
-
-
-def _write_srgb_png(path: str, image) -> None:
-    import imageio.v3 as iio
-
-    from .io import atomic_write
-
-    atomic_write(path, ".png", lambda tmp: iio.imwrite(tmp, image, plugin="pillow", extension=".png"))
 
 
 def write_gif(path: str, images, fps: float) -> None:

@@ -410,9 +410,13 @@ def write_png(path: PathLike, radiance: ArrayLike, exposure: float | None = None
 
     Nothing.
     """
+    write_srgb8_png(path, to_srgb8(radiance, exposure))
+
+
+def write_srgb8_png(path: PathLike, image: np.ndarray) -> None:
+    """Write an already tone-mapped 8-bit sRGB image `(H, W, 3)` as a PNG, atomically."""
     import imageio.v3 as iio
 
-    image = to_srgb8(radiance, exposure)
     def writer(tmp: str) -> None:
         iio.imwrite(tmp, image, plugin="pillow", extension=".png")
 
