@@ -81,21 +81,22 @@ from .march import _phi, light_transmittance
 from .media import BoxFog
 from .multiple import MultipleSource
 
-# The zonal expansion's highest Legendre degree: l ≤ 8 keeps an HG g = 0.8 lobe to g⁹ = 13% truncation
-# (orders ≥ 2, whose lobe is the phase convolved with itself, to g¹⁸ = 2%).
-LEGENDRE_DEGREE = 8
+# The degree L of the voxels' spherical-harmonic radiance: (L + 1)² = 9 numbers per voxel and channel. δ-M keeps
+# the phase's moments up to L and treats the rest of its forward peak as unscattered (`delta_m_phase`).
+SH_DEGREE = 2
 # Gauss–Legendre nodes for the phase's Legendre coefficients (a g = 0.99 CS lobe needs ~100).
 PHASE_QUADRATURE_NODES = 256
-# Receiver–source pairs evaluated at once in a gather (memory: pairs × (L + 1) × channels numbers).
-GATHER_PAIRS = 1 << 18
-# Pair terms (Legendre values) up to which the gather's geometry is computed once for all orders (8³ voxels,
-# all pairs: 2.4M); above it, it is recomputed by each order to bound memory.
+# The largest δ-M forward fraction f (1 − f divides the scaled moments).
+MAX_FORWARD_FRACTION = 0.95
+# Gauss–Legendre points per axis over a source voxel that give the directions in which it is seen.
+CUBE_NODES = 3
+# Receiver–source pairs evaluated at once in a gather (memory: pairs × (L + 1)⁴ numbers).
+GATHER_PAIRS = 1 << 16
+# Pair terms up to which the gather's geometry is computed once for all orders; above it, it is recomputed by
+# each order to bound memory.
 CACHED_PAIR_TERMS = 1 << 22
 # Fine cells per voxel and axis of the table the view march reads (nearest cell; see `SegmentedSource`).
 VIEW_UPSAMPLING = 4
-# Mean cosine up to which the l = 1 band across the light's axis is kept whole, and the width of its fade-out.
-ACROSS_FULL_UNTIL = 0.5
-ACROSS_RAMP = 0.2
 # The largest ratio of successive orders the geometric tail extrapolates with (albedo-1 fog converges slowly).
 MAX_TAIL_RATIO = 0.98
 # Points on a voxel-to-voxel segment that average a grid fog's density for its transmittance.
@@ -109,7 +110,7 @@ def bounded(medium) -> bool:
     return isinstance(medium, (BoxFog, GridFog))
 
 
-def legendre(mu, degree=LEGENDRE_DEGREE):
+def legendre(mu, degree):
     r"""$P_0..P_L(\\mu)$ stacked on a new last axis (Bonnet's recurrence)."""
     values = [jnp.ones_like(mu), mu]
     for l in range(1, degree):
@@ -117,23 +118,35 @@ def legendre(mu, degree=LEGENDRE_DEGREE):
     return jnp.stack(values[: degree + 1], axis=-1)
 
 
-def angular_basis(omega, axis, degree=LEGENDRE_DEGREE):
-    r"""The directional basis of a voxel's radiance at unit directions `omega` (..., 3) about `axis`
-    (..., 3): $[P_0, \omega_x, \omega_y, \omega_z, P_2(\mu), \ldots, P_L(\mu)]$, μ = ω·axis (..., L + 3). The
-    l = 1 band is kept whole (3 components): $P_1(\boldsymbol\omega\cdot\boldsymbol\omega') =
-    \boldsymbol\omega\cdot\boldsymbol\omega'$ needs no azimuthal average, so the flux of light scattered
-    many times may point away from the light (inside a box it points out of the lit faces)."""
-    mu = jnp.sum(omega * axis, axis=-1)
-    zonal = legendre(mu, degree)
-    return jnp.concatenate([zonal[..., :1], omega * jnp.ones_like(mu)[..., None], zonal[..., 2:]], axis=-1)
+def angular_basis(omega, degree=None):
+    r"""The directional basis of a voxel's radiance at unit directions `omega` (..., 3): the real spherical
+    harmonics of degree l ≤ L scaled by $\sqrt{4\pi/(2l+1)}$, so that $\sum_m B_{lm}(\boldsymbol\omega)
+    B_{lm}(\boldsymbol\omega') = P_l(\boldsymbol\omega\cdot\boldsymbol\omega')$ (the addition theorem):
+    (..., (L + 1)²), ordered by degree."""
+    degree = SH_DEGREE if degree is None else degree
+    x, y, z = omega[..., 0], omega[..., 1], omega[..., 2]
+    functions = [jnp.ones_like(x)]
+    if degree >= 1:
+        functions += [x, y, z]
+    if degree >= 2:
+        r3 = math.sqrt(3.0)
+        functions += [r3 * x * y, r3 * y * z, 0.5 * (3.0 * z * z - 1.0), r3 * x * z, 0.5 * r3 * (x * x - y * y)]
+    if degree >= 3:
+        a, b, c = math.sqrt(5.0 / 8.0), math.sqrt(15.0), math.sqrt(3.0 / 8.0)
+        functions += [a * y * (3.0 * x * x - y * y), b * x * y * z, c * y * (5.0 * z * z - 1.0),
+                      0.5 * z * (5.0 * z * z - 3.0), c * x * (5.0 * z * z - 1.0), 0.5 * b * z * (x * x - y * y),
+                      a * x * (x * x - 3.0 * y * y)]
+    if degree > 3:
+        raise ValueError("angular_basis: degree ≤ 3")
+    return jnp.stack(functions, axis=-1)
 
 
 def basis_weights(values):
-    """Per-degree values (L + 1,) spread over `angular_basis`'s L + 3 functions (degree 1 three times)."""
-    return jnp.concatenate([values[:1], jnp.repeat(values[1:2], 3), values[2:]])
+    """Per-degree values (L + 1,) spread over `angular_basis`'s (L + 1)² functions (degree l 2l + 1 times)."""
+    return jnp.concatenate([jnp.repeat(values[l:l + 1], 2 * l + 1) for l in range(values.shape[0])])
 
 
-def phase_legendre_coefficients(phase, dtype, degree=LEGENDRE_DEGREE, nodes=PHASE_QUADRATURE_NODES):
+def phase_legendre_coefficients(phase, dtype, degree=SH_DEGREE + 1, nodes=PHASE_QUADRATURE_NODES):
     r"""$p_l = \frac{2l+1}{2}\int_{-1}^{1} p(\mu)P_l(\mu)\,d\mu$ (sr⁻¹), l = 0..L, so that
     $p(\mu) = \sum_l p_l P_l(\mu)$; for HG, $(2l+1)g^l/4\pi$. Gauss–Legendre quadrature, traced in g."""
     x, w = np.polynomial.legendre.leggauss(nodes)
@@ -165,6 +178,27 @@ def ball_kernel(distance, radius):
         series = series + 4.0 * power / (4.0 * k * k - 1.0)
         power = power * x2
     return jnp.where(far, math.pi * d_far * series, closed)
+
+
+def direction_products(offset_cells, spacing):
+    r"""$\langle B_k B_{k'}\rangle$ (..., K, K) over the directions in which a receiver voxel's centre sees a
+    source voxel at integer `offset_cells` (..., 3) = receiver − source (cells): the average over the source
+    cube weighted by 1/r² (the solid angle), by `CUBE_NODES`³ Gauss–Legendre points. Why not the centre's
+    direction alone: a near voxel spans up to ±45°, as wide as a g = 0.8 lobe, and the cubes, unlike the
+    balls of `ball_kernel`, cover every direction exactly once. (The kernel's size stays the ball's.)"""
+    dtype = spacing.dtype
+    x, w = np.polynomial.legendre.leggauss(CUBE_NODES)
+    sub = np.stack(np.meshgrid(x, x, x, indexing="ij"), axis=-1).reshape(-1, 3) * 0.5
+    sub_w = np.prod(np.stack(np.meshgrid(w, w, w, indexing="ij"), axis=-1).reshape(-1, 3) * 0.5, axis=-1)
+    # Receiver minus the source's points (the cube's points are symmetric about its centre): the way light goes.
+    points = (offset_cells[..., None, :] + jnp.asarray(sub, dtype)) * spacing  # (..., Q, 3)
+    r2 = jnp.sum(points * points, axis=-1)
+    r2 = jnp.where(r2 > 0, r2, 1.0)
+    directions = points / jnp.sqrt(r2)[..., None]
+    weights = jnp.asarray(sub_w, dtype) / r2
+    weights = weights / jnp.sum(weights, axis=-1, keepdims=True)
+    basis = angular_basis(directions)
+    return jnp.einsum("...q,...qk,...qm->...km", weights, basis, basis)
 
 
 class _Voxels:
@@ -270,96 +304,97 @@ def _upsample(values, grid, cells, dtype):
     return out.reshape(-1, values.shape[-1])
 
 
-def _light_order_one(medium_voxels, media, light, p_l):
-    """Order 1 at the voxel centres for one light: coefficients (N, L + 1, c) and axes (N, 3)."""
-    centres = medium_voxels.centres
-
-    def one(x):
-        to_light, irradiance, distance = light.arriving(x)
-        transmittance = light_transmittance(media, x, to_light, distance if light.positional else None)
-        return irradiance * transmittance, -to_light
-
-    arriving, axes = jax.vmap(one)(centres)
-    # p(ω·a) in the basis: p_l on the zonal functions, p_1 a on the l = 1 band.
-    in_basis = p_l * jnp.concatenate([jnp.ones_like(axes[:, :1]), axes, jnp.ones((axes.shape[0], p_l.shape[0] - 4),
-                                                                                    axes.dtype)], axis=-1)
-    return arriving[:, None, :] * in_basis[:, :, None], axes
+def _light_order_one(voxels, media, light, p_k, medium, forward_beta):
+    r"""Order 1 at the voxel centres for one light: coefficients (N, K, c) of
+    $E\,T'\,p'(\boldsymbol\omega\cdot\mathbf a)$, a the light's propagation direction at the voxel, T' its
+    transmittance with this medium's extinction δ-M scaled (`_scaled_light`)."""
+    irradiance, _, scaled, propagation = jax.vmap(
+        lambda x: _scaled_light(x, media, light, medium, forward_beta))(voxels.centres)
+    # p'(ω·a) = Σ_k p'_k B_k(ω) B_k(a) (the addition theorem).
+    return (irradiance * scaled)[:, None, :] * (p_k * angular_basis(propagation))[:, :, None]
 
 
-def _pair_terms(voxels, extinction, sigma_s, axes, same_axes, stencil, receivers):
+def _offset_products(voxels):
+    """`direction_products` on every offset (2·grid − 1)³ of the grid (receiver − source): (…, K, K)."""
+    n = voxels.grid
+    r = np.arange(-(n - 1), n)
+    offsets = np.stack(np.meshgrid(r, r, r, indexing="ij"), axis=-1)
+    return direction_products(jnp.asarray(offsets, voxels.spacing.dtype), voxels.spacing)
+
+
+def _pair_terms(voxels, extinction, sigma_s, products, stencil, receivers):
     """For a block of receivers (B,), the gather's geometry toward its sources (all voxels, or the stencil's):
-    `(sources (B, S) or None, P_l at the source (B, S, L + 1), P_l at the receiver (same, or None when the
-    axes are one), weights σ_s(j) T_ij K(r_ij) (B, S, c))`; the receiver itself gets weight 0."""
+    `(sources (B, S) or None, direction products (B, S, K, K), weights σ_s(j) T_ij K(r_ij) (B, S, c))`; the
+    receiver itself gets weight 0."""
     centres = voxels.centres
     n = centres.shape[0]
+    cells = jnp.asarray(voxels.index, jnp.int32)
     if stencil is None:
         sources = None
         source_index = jnp.broadcast_to(jnp.arange(n, dtype=jnp.int32), (receivers.shape[0], n))
         valid = source_index != receivers[:, None]
     else:
-        cells = jnp.asarray(voxels.index, jnp.int32)[receivers][:, None, :] + jnp.asarray(stencil, jnp.int32)
-        valid = jnp.all((cells >= 0) & (cells < voxels.grid), axis=-1)
-        source_index = voxels.flat(jnp.clip(cells, 0, voxels.grid - 1))
+        source_cells = cells[receivers][:, None, :] - jnp.asarray(stencil, jnp.int32)
+        valid = jnp.all((source_cells >= 0) & (source_cells < voxels.grid), axis=-1)
+        source_index = voxels.flat(jnp.clip(source_cells, 0, voxels.grid - 1))
         sources = source_index
+    offset_cells = cells[receivers][:, None, :] - cells[source_index] + (voxels.grid - 1)
+    side = 2 * voxels.grid - 1
+    pair_products = products.reshape((-1,) + products.shape[-2:])[
+        (offset_cells[..., 0] * side + offset_cells[..., 1]) * side + offset_cells[..., 2]]
     offset = centres[receivers][:, None, :] - centres[source_index]  # from source j to receiver i
     distance = jnp.sqrt(jnp.sum(offset * offset, axis=-1))
     distance_safe = jnp.where(valid, distance, 1.0)
-    omega = offset / distance_safe[..., None]
-    p_source = angular_basis(omega, axes[source_index])
-    p_receiver = None if same_axes else angular_basis(omega, axes[receivers][:, None, :])
     column = jax.vmap(voxels.columns)(receivers, source_index, distance_safe)
     transmittance = jnp.exp(-column[..., None] * extinction)
     kernel = jnp.where(valid, ball_kernel(distance_safe, voxels.radius), 0.0)
-    return sources, p_source, p_receiver, sigma_s[source_index] * transmittance * kernel[..., None]
+    return sources, pair_products, sigma_s[source_index] * transmittance * kernel[..., None]
 
 
-def _apply_pairs(terms, weighted):
-    """Σ_j P_l(receiver) w_ij Σ_l' P_l'(source) σ_s-free emission: (B, L + 1, c) from `weighted` (N, L + 1, c)
-    = s^v, for one block's `terms` (`_pair_terms`)."""
-    sources, p_source, p_receiver, weights = terms
-    if sources is None:
-        emitted = jnp.einsum("bjl,jlc->bjc", p_source, weighted)
-    else:
-        emitted = jnp.einsum("bjl,bjlc->bjc", p_source, weighted[sources])
-    p_receiver = p_source if p_receiver is None else p_receiver
-    return jnp.einsum("bjl,bjc->blc", p_receiver, emitted * weights)
+def _apply_pairs(terms, s):
+    r"""$\sum_j w_{ij}\sum_{k'}\langle B_kB_{k'}\rangle_{ij}\,s_{k'}(j)$: (B, K, c) from s^v (N, K, c), for one
+    block's `terms` (`_pair_terms`)."""
+    sources, products, weights = terms
+    at_sources = s[None] if sources is None else s[sources]
+    return jnp.einsum("bjkm,bjmc,bjc->bkc", products, at_sources, weights)
 
 
-def _gather_operator(voxels, sigma_s, sigma_t, extinction, p_l, g_l, axes, same_axes, stencil):
-    """The map s^v → s^{v+1} (N, L + 1, c) of one light (see the module docstring). The pairs' geometry is
-    computed once and reused by every order where it fits `CACHED_PAIR_TERMS`, else per order, in blocks of
-    receivers of `GATHER_PAIRS` pairs (`lax.map`): memory stays bounded at any grid."""
+def _gather_operator(voxels, sigma_s, sigma_t, extinction, p_k, chi_k, stencil):
+    """The map s^v → s^{v+1} (N, K, c) (see the module docstring) as a sum over voxel pairs: for
+    heterogeneous (grid) fog. The pairs' geometry is computed once and reused by every order where it fits
+    `CACHED_PAIR_TERMS`, else per order, in blocks of receivers of `GATHER_PAIRS` pairs (`lax.map`): memory
+    stays bounded at any grid."""
     n = voxels.centres.shape[0]
     per_receiver = n if stencil is None else stencil.shape[0]
     block = max(1, min(n, GATHER_PAIRS // per_receiver))
     while n % block:  # blocks of equal size (n = grid³ has many divisors)
         block -= 1
     blocks = jnp.arange(n, dtype=jnp.int32).reshape(n // block, block)
-    own = (sigma_s * voxels.radius * _phi(sigma_t * voxels.radius))[:, None, :] * g_l[:, None]
+    own = (sigma_s * voxels.radius * _phi(sigma_t * voxels.radius))[:, None, :] * chi_k[:, None]
+    products = _offset_products(voxels)
 
     def terms(receivers):
-        return _pair_terms(voxels, extinction, sigma_s, axes, same_axes, stencil, receivers)
+        return _pair_terms(voxels, extinction, sigma_s, products, stencil, receivers)
 
-    cached = n * per_receiver * (LEGENDRE_DEGREE + 3) * (1 if same_axes else 2) <= CACHED_PAIR_TERMS
-    if cached:
+    if n * per_receiver * (SH_DEGREE + 1) ** 4 <= CACHED_PAIR_TERMS:
         stored = jax.lax.map(terms, blocks)
 
         def apply(s):
             gathered = jax.lax.map(lambda t: _apply_pairs(t, s), stored)
-            return p_l[:, None] * gathered.reshape(s.shape) + own * s
+            return p_k[:, None] * gathered.reshape(s.shape) + own * s
     else:
         def apply(s):
             gathered = jax.lax.map(lambda receivers: _apply_pairs(terms(receivers), s), blocks)
-            return p_l[:, None] * gathered.reshape(s.shape) + own * s
+            return p_k[:, None] * gathered.reshape(s.shape) + own * s
     return apply
 
 
-def _convolution_operator(voxels, sigma_s, sigma_t, extinction, p_l, g_l, axis, stencil):
-    r"""The same map as `_gather_operator` where it is a convolution: a homogeneous box lit by a directional
-    light, whose pair terms $P_l(\mu)P_{l'}(\mu)\,\sigma_s T K$ depend on the offset $\mathbf x_i - \mathbf x_j$ alone.
-    The (L + 1)² kernels are tabulated once on the (2·grid − 1)³ offsets (zero at 0, and outside the
+def _convolution_operator(voxels, sigma_s, sigma_t, extinction, p_k, chi_k, stencil):
+    r"""The same map as `_gather_operator` where it is a convolution: a homogeneous box (any light), whose pair
+    terms $\langle B_kB_{k'}\rangle\,\sigma_s T K$ depend on the offset $\mathbf x_i - \mathbf x_j$ alone. The
+    K(K + 1)/2 distinct kernels are tabulated once on the (2·grid − 1)³ offsets (zero at 0, and outside the
     stencil when M is set) and applied by FFTs of size (2·grid)³ (zero-padded: a linear convolution); an
-    order then costs 2(L + 1)·c FFTs instead of grid⁶ pair evaluations."""
+    order then costs 2K·c FFTs instead of grid⁶ pair evaluations."""
     n = voxels.grid
     size = 2 * n
     dtype = sigma_s.dtype
@@ -373,13 +408,13 @@ def _convolution_operator(voxels, sigma_s, sigma_t, extinction, p_l, g_l, axis, 
     distance = jnp.sqrt(jnp.sum(displacement * displacement, axis=-1))
     keep = jnp.asarray(keep)
     distance_safe = jnp.where(keep, distance, 1.0)
-    p = angular_basis(displacement / distance_safe[..., None], axis)  # (2n−1)³ × (L + 3)
     weight = jnp.where(keep, ball_kernel(distance_safe, voxels.radius), 0.0)[..., None] * \
         jnp.exp(-(voxels.density[0] * distance_safe)[..., None] * extinction) * sigma_s[0]
+    products = _offset_products(voxels)  # (…, K, K)
     # The kernels are symmetric in (k, k'): transform the upper triangle only.
-    size_k = p.shape[-1]
+    size_k = products.shape[-1]
     upper_k, upper_k2 = np.triu_indices(size_k)
-    kernel = p[..., upper_k, None] * p[..., upper_k2, None] * weight[..., None, :]  # (…, pairs, c)
+    kernel = products[..., upper_k, upper_k2, None] * weight[..., None, :]  # (…, pairs, c)
     # Offset o sits at index o mod 2n of the periodic table.
     kernel = jnp.roll(jnp.pad(kernel, [(0, 1)] * 3 + [(0, 0)] * 2), shift=(-(n - 1),) * 3, axis=(0, 1, 2))
     pair_hat = jnp.fft.rfftn(kernel, axes=(0, 1, 2))
@@ -387,99 +422,110 @@ def _convolution_operator(voxels, sigma_s, sigma_t, extinction, p_l, g_l, axis, 
     pair_index[upper_k, upper_k2] = np.arange(upper_k.size)
     pair_index[upper_k2, upper_k] = np.arange(upper_k.size)
     kernel_hat = pair_hat[..., pair_index, :]  # (…, k, k', c)
-    own = (sigma_s * voxels.radius * _phi(sigma_t * voxels.radius))[:, None, :] * g_l[:, None]
+    own = (sigma_s * voxels.radius * _phi(sigma_t * voxels.radius))[:, None, :] * chi_k[:, None]
 
     def apply(s):
         field = s.reshape((n, n, n) + s.shape[1:])
         field = jnp.pad(field, [(0, n)] * 3 + [(0, 0)] * 2)
-        field_hat = jnp.fft.rfftn(field, axes=(0, 1, 2))  # (…, l', c)
-        gathered_hat = jnp.einsum("xyzlmc,xyzmc->xyzlc", kernel_hat, field_hat)
+        field_hat = jnp.fft.rfftn(field, axes=(0, 1, 2))  # (…, k', c)
+        gathered_hat = jnp.einsum("xyzkmc,xyzmc->xyzkc", kernel_hat, field_hat)
         gathered = jnp.fft.irfftn(gathered_hat, s=(size,) * 3, axes=(0, 1, 2))[:n, :n, :n]
-        return p_l[:, None] * gathered.reshape(s.shape).astype(s.dtype) + own * s
+        return p_k[:, None] * gathered.reshape(s.shape).astype(s.dtype) + own * s
 
     return apply
 
 
-def phase_terms(phase, dtype):
-    r"""(p_k, g_k) (L + 3,): the phase's Legendre coefficients $p_l$ and normalised moments
-    $g_l = 4\pi p_l/(2l+1)$, spread over `angular_basis`."""
-    p_l = phase_legendre_coefficients(phase, dtype)
-    l = jnp.arange(LEGENDRE_DEGREE + 1, dtype=dtype)
-    return basis_weights(p_l), basis_weights(4.0 * math.pi * p_l / (2.0 * l + 1.0))
+def delta_m_phase(phase, dtype):
+    r"""δ-M (Wiscombe 1977): the phase as $f\,\delta(1 - \mu)/2\pi + (1 - f)\,p'(\mu)$ with $f = \chi_M$, M = L + 1,
+    and $p'$'s normalised moments $\chi'_l = (\chi_l - f)/(1 - f)$ for l ≤ L (none beyond): p' is exactly what
+    the degree-L basis holds. Returns (p'_k, χ'_k) spread over `angular_basis`, and f."""
+    p_l = phase_legendre_coefficients(phase, dtype, degree=SH_DEGREE + 1)
+    l = jnp.arange(SH_DEGREE + 2, dtype=dtype)
+    chi = 4.0 * math.pi * p_l / (2.0 * l + 1.0)
+    forward = jnp.clip(chi[SH_DEGREE + 1], 0.0, MAX_FORWARD_FRACTION)
+    chi_t = (chi[:-1] - forward) / (1.0 - forward)
+    p_t = chi_t * (2.0 * l[:-1] + 1.0) / (4.0 * math.pi)
+    return basis_weights(p_t), basis_weights(chi_t), forward
 
 
 def build_medium(index, medium, media, scene, options, orders) -> SegmentedSource:
-    """The segmented source of one bounded medium with `orders` orders (≥ 2) of scattering."""
+    """The segmented source of one bounded medium with `orders` orders (≥ 2) of scattering (module docstring)."""
     ((beta, absorption, phase),) = medium.components()
     dtype = beta.dtype
     voxels = _Voxels(medium, options.grid)
-    sigma_s = voxels.density[:, None] * beta[None, :]
-    extinction = beta + absorption
+    p_k, chi_k, forward = delta_m_phase(phase, dtype)
+    forward_beta = forward * beta  # f β (m⁻¹): the part of the scattering δ-M counts as unscattered
+    scaled_beta = beta - forward_beta
+    sigma_s = voxels.density[:, None] * scaled_beta[None, :]
+    extinction = scaled_beta + absorption
     sigma_t = voxels.density[:, None] * extinction[None, :]
-    p_l, g_l = phase_terms(phase, dtype)
-    # How much of the l = 1 band across the light's axis is kept: all of it for mean cosines up to 0.5, none
-    # from 0.7 (see `_limit_flux`; measured against the path tracer, docs/notes/multiple.md).
-    across_weight = jnp.clip((ACROSS_FULL_UNTIL + ACROSS_RAMP - g_l[1]) / ACROSS_RAMP, 0.0, 1.0)
     stencil = _stencil(options.grid, options.neighbours)
+    if voxels.heterogeneous:
+        gather = _gather_operator(voxels, sigma_s, sigma_t, extinction, p_k, chi_k, stencil)
+    else:
+        gather = _convolution_operator(voxels, sigma_s, sigma_t, extinction, p_k, chi_k, stencil)
     cells = VIEW_UPSAMPLING * options.grid
     fine = _fine_centres(medium, cells)
-    toward_camera = scene.camera.position - fine
-    toward_camera = toward_camera / jnp.maximum(jnp.linalg.norm(toward_camera, axis=-1, keepdims=True), 1e-9)
-    radiance = 0.0
+    to_camera = scene.camera.position - fine
+    camera_distance = jnp.linalg.norm(to_camera, axis=-1)
+    toward_camera = to_camera / jnp.maximum(camera_distance, 1e-9)[:, None]
+    # δ-M on the view ray: it sees σ_s' T' = (1 − f) σ_s T e^{f β ℓ}, ℓ the column (m) from the point to the
+    # camera; the march applies σ_s T, the rest goes into the table (every view ray starts at the camera).
+    (column,) = jax.vmap(medium.columns_between)(fine, toward_camera, camera_distance)
+    view_gain = jnp.exp(forward_beta[None, :] * column[:, None])  # (m³, c)
+    total = 0.0
     for light in scene.lights:
-        s, axes = _light_order_one(voxels, media, light, p_l)
-        if light.positional or voxels.heterogeneous:
-            gather = _gather_operator(voxels, sigma_s, sigma_t, extinction, p_l, g_l, axes,
-                                      not light.positional, stencil)
-        else:
-            gather = _convolution_operator(voxels, sigma_s, sigma_t, extinction, p_l, g_l, -light.to_light,
-                                           stencil)
-        total = jnp.zeros_like(s)
+        s = _light_order_one(voxels, media, light, p_k, medium, forward_beta)
         previous = None
         for _ in range(orders - 1):
             previous = s
-            s = _limit_flux(gather(s), axes, across_weight)
+            s = gather(s)
             total = total + s
         if options.tail and previous is not None:
             total = total + _geometric_tail(s, previous, sigma_s)
-        # Coefficients at the fine cells, evaluated toward the camera from each fine cell's own centre (the
-        # direction to the camera turns fastest near it: a camera inside the fog).
-        fine_total = _upsample(total.reshape(total.shape[0], -1), options.grid, cells, dtype)
-        fine_total = fine_total.reshape((-1,) + total.shape[1:])
-        if light.positional:
-            axis = fine - light.position
-            axis = axis / jnp.maximum(jnp.linalg.norm(axis, axis=-1, keepdims=True), 1e-9)
-        else:
-            axis = -light.to_light
-        radiance = radiance + jnp.einsum("nk,nkc->nc", angular_basis(toward_camera, axis), fine_total)
-    # A truncated Legendre series (or the extrapolation to the faces) may dip below 0: radiance does not.
-    return SegmentedSource(radiance=jnp.maximum(radiance, 0.0), box_min=medium.box_min, box_max=medium.box_max, beta=beta,
-                           cells=cells, medium_index=index)
+    # Coefficients at the fine cells, evaluated toward the camera from each fine cell's own centre (the
+    # direction to the camera turns fastest near it: a camera inside the fog).
+    fine_total = _upsample(total.reshape(total.shape[0], -1), options.grid, cells, dtype).reshape(
+        (-1,) + total.shape[1:])
+    radiance = jnp.einsum("nk,nkc->nc", angular_basis(toward_camera), fine_total) * (1.0 - forward) * view_gain
+    for light in scene.lights:
+        radiance = radiance + _forward_peak_single(fine, toward_camera, view_gain, media, light, phase, medium,
+                                                   forward_beta)
+    # A truncated series (or the extrapolation to the faces) may dip below 0: radiance does not.
+    return SegmentedSource(radiance=jnp.maximum(radiance, 0.0), box_min=medium.box_min, box_max=medium.box_max,
+                           beta=beta, cells=cells, medium_index=index)
+
+
+def _scaled_light(x, media, light, medium, forward_beta):
+    """(E (c,), T (c,), T' (c,), propagation direction (3,)) at x: the light's irradiance, its transmittance
+    through every medium and the same with this medium's extinction δ-M scaled."""
+    to_light, irradiance, distance = light.arriving(x)
+    transmittance = light_transmittance(media, x, to_light, distance if light.positional else None)
+    if light.positional:
+        (own,) = medium.columns_between(x, to_light, distance)
+    else:
+        (own,) = medium.columns_toward(x, to_light)
+    return irradiance, transmittance, transmittance * jnp.exp(forward_beta * own), -to_light
+
+
+def _forward_peak_single(points, toward_camera, view_gain, media, light, phase, medium, forward_beta):
+    r"""$p(\mu)\,E\,(T'_{light}\,e^{f\beta\ell} - T_{light})$ at `points` (n, c), μ between the light's
+    propagation and the way to the camera: Nakajima & Tanaka's (1988) single scattering in the δ-M medium
+    (full phase, scaled transmittances) less the marcher's exact one, per unit σ_s and view transmittance.
+    It is the light scattered into the forward peak (which δ-M keeps in the beam) and then once toward the
+    camera; without it the g = 0.8 boxes are 12–15% dark."""
+
+    def one(x, to_camera, gain):
+        irradiance, transmittance, scaled, propagation = _scaled_light(x, media, light, medium, forward_beta)
+        return phase(jnp.dot(propagation, to_camera)) * irradiance * (scaled * gain - transmittance)
+
+    return jax.vmap(one)(points, toward_camera, view_gain)
 
 
 def _fine_centres(medium, cells):
     index = np.stack(np.meshgrid(*[np.arange(cells)] * 3, indexing="ij"), axis=-1).reshape(-1, 3)
     spacing = (medium.box_max - medium.box_min) / cells
     return medium.box_min + (jnp.asarray(index, medium.box_min.dtype) + 0.5) * spacing
-
-
-def _limit_flux(s, axes, across_weight):
-    r"""The l = 1 band across the light's axis, $\mathbf b_\perp$: scaled by `across_weight` and kept within
-    $|\mathbf b_\perp| \le s_0$.
-
-    Why: the full l = 1 band carries the flux of light scattered many times, which inside a box points out of
-    the lit faces, not along the light (with it the HG g = 0.5 box seen from inside is 4% off the path tracer,
-    without it 19%). But the bands l ≥ 2 are zonal: a forward-peaked phase's lobe turned off the axis is then
-    held by l = 1 alone, inconsistently with the zonal bands (HG g = 0.8: 30% too little light seen from
-    outside with the band, 10% without), so the band fades out between mean cosines 0.5 and 0.7. The bound
-    keeps $s_0 + \mathbf b_\perp\cdot\boldsymbol\omega \ge 0$, as a flux limiter does in diffusion."""
-    b = s[:, 1:4, :]
-    along = jnp.sum(b * axes[:, :, None], axis=1, keepdims=True) * axes[:, :, None]
-    across = (b - along) * across_weight
-    size = jnp.sqrt(jnp.sum(across * across, axis=1, keepdims=True))
-    bound = jnp.maximum(s[:, :1, :], 0.0)
-    scale = jnp.where(size > bound, bound / jnp.where(size > 0, size, 1.0), 1.0)
-    return jnp.concatenate([s[:, :1], along + across * scale, s[:, 4:]], axis=1)
 
 
 def _geometric_tail(last, previous, sigma_s):

@@ -72,8 +72,8 @@ def test_ball_kernel_matches_quadrature(ratio):
 
 
 def test_phase_legendre_coefficients():
-    l = np.arange(ms.LEGENDRE_DEGREE + 1)
-    coefficients = jax.jit(lambda phase: ms.phase_legendre_coefficients(phase, jnp.float64))
+    l = np.arange(9)
+    coefficients = jax.jit(lambda phase: ms.phase_legendre_coefficients(phase, jnp.float64, degree=8))
     for g in (0.0, 0.5, 0.8, -0.3):
         hg = coefficients(scatter_jax.phase.HenyeyGreensteinPhase(g=jnp.asarray(g)))
         np.testing.assert_allclose(hg, (2 * l + 1) * g ** l / (4 * math.pi), atol=1e-12)
@@ -89,6 +89,60 @@ def test_phase_legendre_coefficients():
     assert float(cs[0]) == pytest.approx(1 / (4 * math.pi), rel=1e-10)
 
 
+def test_angular_basis_obeys_the_addition_theorem():
+    """Σ_m B_lm(ω) B_lm(ω') = P_l(ω·ω') for each degree, and the basis is orthogonal on the sphere with
+    ∫B_lm² dΩ = 4π/(2l + 1) (a Lebedev-free check: Gauss–Legendre × uniform azimuth)."""
+    rng = np.random.default_rng(0)
+    a, b = rng.normal(size=(2, 50, 3))
+    a /= np.linalg.norm(a, axis=-1, keepdims=True)
+    b /= np.linalg.norm(b, axis=-1, keepdims=True)
+    ba, bb = np.asarray(ms.angular_basis(jnp.asarray(a))), np.asarray(ms.angular_basis(jnp.asarray(b)))
+    mu = np.sum(a * b, axis=-1)
+    legendre = [np.ones_like(mu), mu, 0.5 * (3 * mu ** 2 - 1)]
+    start = 0
+    for l in range(ms.SH_DEGREE + 1):
+        block = slice(start, start + 2 * l + 1)
+        np.testing.assert_allclose(np.sum(ba[:, block] * bb[:, block], axis=-1), legendre[l], atol=1e-12)
+        start += 2 * l + 1
+    x, w = np.polynomial.legendre.leggauss(20)
+    phi = (np.arange(40) + 0.5) / 40 * 2 * np.pi
+    m, ph = np.meshgrid(x, phi, indexing="ij")
+    s = np.sqrt(1 - m ** 2)
+    u = np.stack([s * np.cos(ph), s * np.sin(ph), m], axis=-1).reshape(-1, 3)
+    weights = (w[:, None] * np.full(phi.shape, 2 * np.pi / 40)).reshape(-1)
+    basis = np.asarray(ms.angular_basis(jnp.asarray(u)))
+    gram = np.einsum("q,qk,qm->km", weights, basis, basis)
+    degrees = np.concatenate([[l] * (2 * l + 1) for l in range(ms.SH_DEGREE + 1)])
+    np.testing.assert_allclose(gram, np.diag(4 * np.pi / (2 * degrees + 1)), atol=1e-12)
+
+
+def test_delta_m_phase():
+    """δ-M of HG g: f = g^{L+1}; the scaled moments (g^l − f)/(1 − f) reproduce the phase's moments l ≤ L as
+    f + (1 − f)χ'_l; isotropic and Rayleigh phases (no moments above 2) have f = 0 and are unchanged."""
+    for g in (0.0, 0.5, 0.8):
+        p_k, chi_k, f = ms.delta_m_phase(scatter_jax.phase.HenyeyGreensteinPhase(g=jnp.asarray(g)), jnp.float64)
+        assert float(f) == pytest.approx(g ** (ms.SH_DEGREE + 1), abs=1e-12)
+        degrees = np.concatenate([[l] * (2 * l + 1) for l in range(ms.SH_DEGREE + 1)])
+        np.testing.assert_allclose(f + (1 - f) * np.asarray(chi_k), g ** degrees, atol=1e-12)
+        np.testing.assert_allclose(p_k, np.asarray(chi_k) * (2 * degrees + 1) / (4 * np.pi), atol=1e-14)
+    _, chi_k, f = ms.delta_m_phase(scatter_jax.phase.RayleighPhase(), jnp.float64)
+    assert float(f) == pytest.approx(0.0, abs=1e-13)
+    assert float(chi_k[4]) == pytest.approx(0.1, abs=1e-12)
+
+
+def test_direction_products_of_far_voxels_tend_to_the_centre_direction():
+    """⟨B_k B_k'⟩ over a source voxel: far away it is B_k B_k' at the centre's direction (the difference falls
+    as 1/d²); its l = 0 entry is 1 at any distance (the weights are normalised); the face neighbour, which
+    spans ±45°, differs from its centre's direction by far more."""
+    spacing = jnp.asarray([10.0, 10.0, 10.0], jnp.float64)
+    for offset, low, high in (((1, 0, 0), 0.1, 0.5), ((6, 3, -2), 0.0, 1e-2), ((30, -20, 12), 0.0, 3e-4)):
+        o = np.asarray(offset, float)
+        products = np.asarray(ms.direction_products(jnp.asarray(o), spacing))
+        b = np.asarray(ms.angular_basis(jnp.asarray(o / np.linalg.norm(o))))
+        assert products[0, 0] == pytest.approx(1.0, abs=1e-12)
+        assert low < np.max(np.abs(products - np.outer(b, b))) < high
+
+
 def _operator_inputs(grid, beta=0.03, absorption=0.005, g=0.6):
     scene = scatter_jax.load_scene(box_doc(beta, absorption, {"kind": "hg", "g": g}), dtype=jnp.float64)
     medium = scene.media[0]
@@ -97,9 +151,9 @@ def _operator_inputs(grid, beta=0.03, absorption=0.005, g=0.6):
     sigma_s = voxels.density[:, None] * b
     extinction = b + a
     sigma_t = voxels.density[:, None] * extinction
-    p_l, g_l = ms.phase_terms(phase, jnp.float64)
-    s, axes = ms._light_order_one(voxels, scene.media, scene.lights[0], p_l)
-    return scene, voxels, sigma_s, sigma_t, extinction, p_l, g_l, s, axes
+    p_k, chi_k, _ = ms.delta_m_phase(phase, jnp.float64)
+    s = ms._light_order_one(voxels, scene.media, scene.lights[0], p_k, medium, jnp.zeros_like(b))
+    return scene, voxels, sigma_s, sigma_t, extinction, p_k, chi_k, s
 
 
 @pytest.mark.parametrize("neighbours", [0, 26])
@@ -110,10 +164,9 @@ def test_convolution_equals_pair_gather(neighbours, monkeypatch):
 
     @jax.jit
     def both():
-        scene, voxels, sigma_s, sigma_t, extinction, p_l, g_l, s, axes = _operator_inputs(5)
-        direct = ms._gather_operator(voxels, sigma_s, sigma_t, extinction, p_l, g_l, axes, True, stencil)(s)
-        fft = ms._convolution_operator(voxels, sigma_s, sigma_t, extinction, p_l, g_l,
-                                       -scene.lights[0].to_light, stencil)(s)
+        scene, voxels, sigma_s, sigma_t, extinction, p_k, chi_k, s = _operator_inputs(5)
+        direct = ms._gather_operator(voxels, sigma_s, sigma_t, extinction, p_k, chi_k, stencil)(s)
+        fft = ms._convolution_operator(voxels, sigma_s, sigma_t, extinction, p_k, chi_k, stencil)(s)
         return direct, fft
 
     direct, fft = both()
@@ -123,8 +176,8 @@ def test_convolution_equals_pair_gather(neighbours, monkeypatch):
 
     @jax.jit
     def blocked():
-        _, voxels, sigma_s, sigma_t, extinction, p_l, g_l, s, axes = _operator_inputs(5)
-        return ms._gather_operator(voxels, sigma_s, sigma_t, extinction, p_l, g_l, axes, True, stencil)(s)
+        _, voxels, sigma_s, sigma_t, extinction, p_k, chi_k, s = _operator_inputs(5)
+        return ms._gather_operator(voxels, sigma_s, sigma_t, extinction, p_k, chi_k, stencil)(s)
 
     np.testing.assert_allclose(blocked(), direct, rtol=1e-12, atol=1e-15)
 
@@ -136,10 +189,9 @@ def test_gather_of_uniform_isotropic_field_is_the_collision_probability():
     for grid, beta in ((9, 0.02), (9, 0.06)):
         @jax.jit
         def gathered():
-            _, voxels, sigma_s, sigma_t, extinction, p_l, g_l, s, axes = _operator_inputs(grid, beta, 0.0, 0.0)
+            _, voxels, sigma_s, sigma_t, extinction, p_k, chi_k, s = _operator_inputs(grid, beta, 0.0, 0.0)
             uniform = jnp.zeros_like(s).at[:, 0, :].set(1.0)
-            return ms._convolution_operator(voxels, sigma_s, sigma_t, extinction, p_l, g_l,
-                                            jnp.asarray([0.0, 0.0, -1.0]), None)(uniform)
+            return ms._convolution_operator(voxels, sigma_s, sigma_t, extinction, p_k, chi_k, None)(uniform)
 
         out = gathered()
         centre = (grid // 2) * (grid * grid + grid + 1)
@@ -209,17 +261,15 @@ CASES = {
     "outside-cs0.6-tau2-albedo0.9": (0.018, 0.002, {"kind": "cornette_shanks", "g": 0.6}, "outside", None,
                                      32768),
     "inside-hg0.5-tau3-albedo1": (0.03, 0.0, {"kind": "hg", "g": 0.5}, "inside", None, 16384),
-    "outside-hg0.8-tau4-albedo1": (0.04, 0.0, {"kind": "hg", "g": 0.8}, "outside", None, 32768),
+    "outside-hg0.8-tau4-albedo1": (0.04, 0.0, {"kind": "hg", "g": 0.8}, "outside", None, 65536),
     "point-hg0.3-tau2-albedo0.95": (0.019, 0.001, {"kind": "hg", "g": 0.3}, "outside", [POINT], 16384),
     "spot-hg0.3-tau2-albedo0.95": (0.019, 0.001, {"kind": "hg", "g": 0.3}, "outside", [SPOT], 16384),
 }
 FAST = {"outside-hg0.5-tau3-albedo1"}
 
 
-# Known gap: a strongly forward-scattering (g = 0.8), thick box is 12% off on the 8³ grid (the error report's
-# g = 0.8 rows); strict, so that the day it passes the mark must go.
-KNOWN_GAPS = {"outside-hg0.8-tau4-albedo1": "HG g = 0.8 at τ = 4: 12% relative RMSE (voxel transport of a "
-                                            "sharp lobe), see docs/notes/multiple.md"}
+# Known gaps (strict, so that the day one passes its mark must go).
+KNOWN_GAPS = {}
 
 
 def _marks(name):
