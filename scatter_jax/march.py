@@ -156,8 +156,8 @@ def march_ray(media, lights, origin, direction, t_near, t_far, jitter, samples, 
         # 3× the single-scattering march; this way +1×).
         t_a, t_b = segments
         positions = origin + (t_a + jitter * (t_b - t_a))[:, None] * direction
-        segments = segments + (jax.vmap(lambda x: multiple.source(
-            x, direction, tuple(medium.densities(x) for medium in media)))(positions),)
+        densities = jax.vmap(lambda x: tuple(medium.densities(x) for medium in media))(positions)
+        segments = segments + (multiple.ray_source(positions, direction, densities),)
 
     def step(carry, segment):
         transmittance, radiance = carry
@@ -186,6 +186,8 @@ def march_ray(media, lights, origin, direction, t_near, t_far, jitter, samples, 
 
     init = (jnp.ones((channels,), dtype), jnp.zeros((channels,), dtype))
     (transmittance, radiance), _ = jax.lax.scan(step, init, segments)
+    if multiple is not None:
+        radiance = radiance + multiple.ray_correction(media, origin, direction, t_near, t_end)
 
     hits_surface = jnp.isfinite(t_surface) & (t_surface <= t_far) & (t_surface < t_ground)
     hits_ground = jnp.isfinite(t_ground) & (t_ground <= t_far) & ~hits_surface

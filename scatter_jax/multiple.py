@@ -52,7 +52,7 @@ class MultipleOptions:
     orders: int = 0
     grid: int = 8
     neighbours: int = 0
-    tolerance: float = 0.01
+    tolerance: float = 0.03
     directions: int = 64
     tail: bool = True
     # Per medium (the scene's order), the highest order `orders: 0` resolved to when the scene was loaded
@@ -70,6 +70,17 @@ class MultipleSource(eqx.Module):
         `position`, as the march computed them."""
         raise NotImplementedError
 
+    def ray_source(self, positions, direction, densities):
+        """`source` at all of one view ray's samples at once: positions (n, 3), densities the media's density
+        tuples with a leading axis n; (n, c). A method may do per-ray work once here."""
+        return jax.vmap(lambda x, rho: self.source(x, direction, rho))(positions, densities)
+
+
+    def ray_correction(self, media, origin, direction, t_start, t_end):
+        """Radiance (c,) a method adds to a view ray after its march (none by default): a per-ray part of
+        the source that the march's samples do not resolve."""
+        return 0.0
+
 
 class SumOfSources(MultipleSource):
     """Several methods' sources added (one a medium, or one a light)."""
@@ -80,6 +91,18 @@ class SumOfSources(MultipleSource):
         total = 0.0
         for part in self.parts:
             total = total + part.source(position, direction, densities)
+        return total
+
+    def ray_source(self, positions, direction, densities):
+        total = 0.0
+        for part in self.parts:
+            total = total + part.ray_source(positions, direction, densities)
+        return total
+
+    def ray_correction(self, media, origin, direction, t_start, t_end):
+        total = 0.0
+        for part in self.parts:
+            total = total + part.ray_correction(media, origin, direction, t_start, t_end)
         return total
 
 
@@ -110,18 +133,21 @@ def order_ratio(medium) -> float | None:
     r"""An estimate of q, the ratio of order v + 1's radiance to order v's, for a bounded medium (None for
     the others, which the segmented method does not serve).
 
-    $q = \varpi\,(1 - P_{esc})$: the albedo (the largest channel's) times the probability that light scattered
+    $q = \varpi\,(1 - P_{esc})$, in the δ-M scaled medium: the albedo (the largest channel's) times the probability that light scattered
     inside the box collides again before leaving it, with Wigner's rational approximation of the escape
     probability of a uniform isotropic source in a convex body, $P_{esc} = 1/(1 + \sigma_t\bar\ell)$, $\bar\ell =
     4V/S$ the box's mean chord (a cube of side s: 2s/3). Grid fog uses its mean density. An estimate: higher
     orders, concentrated deeper in the box, escape less, so their true ratio is somewhat larger.
     """
-    from .multiple_segmented import bounded
+    from .multiple_segmented import bounded, delta_m_phase
 
     if not bounded(medium):
         return None
-    ((beta, absorption, _),) = medium.components()
-    beta = np.asarray(beta, float)
+    ((beta, absorption, phase),) = medium.components()
+    # The segmented method's orders are those of the δ-M scaled medium (σ_s' = (1 − f)σ_s): fewer for a
+    # forward-peaked phase, whose forward fraction f goes on unscattered.
+    forward = float(delta_m_phase(phase, jnp.float32)[2])
+    beta = np.asarray(beta, float) * (1.0 - forward)
     extinction = beta + np.asarray(absorption, float)
     rho = float(np.asarray(medium.rho))
     density = getattr(medium, "density", None)

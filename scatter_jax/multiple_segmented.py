@@ -1,72 +1,71 @@
 r"""Multiple scattering, the "segmented" method: the paper's sec. III.B (Eq. 7–9) on a voxel grid of a bounded
-medium (`BoxFog`, `GridFog`).
+medium (`BoxFog`, `GridFog`), with δ-M scaling (Wiscombe 1977) and Nakajima & Tanaka's (1988) single-scattering
+correction for forward-peaked phases.
 
 **The transport it discretises.** Write $J_v(\mathbf x, \boldsymbol\omega)$ for the radiance emitted per metre by
 order v (light scattered v times, propagating along ω), $S_v = J_v/\sigma_s$ for the in-scattered radiance per
 unit scattering coefficient. Order v + 1 is order v's emission carried through the medium and scattered once
-more; the radiance arriving at x is a volume integral over the emitters y (exact, no angular grid):
+more; the radiance arriving at x is a volume integral over the emitters y:
 
 $$S_{v+1}(\mathbf x, \boldsymbol\omega) = \int dV_y\; p(\boldsymbol\omega\cdot\boldsymbol\omega_{yx})\,
   \frac{T(\mathbf x, \mathbf y)\,J_v(\mathbf y, \boldsymbol\omega_{yx})}{|\mathbf x - \mathbf y|^2},
   \qquad \boldsymbol\omega_{yx} = \frac{\mathbf x - \mathbf y}{|\mathbf x - \mathbf y|}.$$
 
-The paper's segments of averaged density become `grid`³ voxels (cell-centred, `grid` per axis over the medium's
-box), each of volume V and averaged density. Voxel j acts on voxel i as a source of volume V:
-$S_{v+1}(i) \mathrel{+}= p\,\sigma_s(j)\,S_v(j, \boldsymbol\omega_{ji})\,T_{ij}\,K(r_{ij})$ (the paper's Eq. 7–8:
+**Voxels.** The paper's segments of averaged density become `grid`³ voxels (cell-centred over the medium's box),
+each of volume V and averaged density. Voxel j acts on voxel i as a source of volume V (the paper's Eq. 7–8:
 order v gathers order v − 1 from its neighbours through the phase function and the transmittance between them,
-$T_{ij} = \exp(-\sigma_t\Delta x)$ with the minus sign that Eq. 8 drops). The kernel is not $V/r^2$: it is the
-exact integral of $1/|\mathbf x_i - \mathbf y|^2$ over a ball of the voxel's volume (radius
-$a = (3V/4\pi)^{1/3}$) centred on $\mathbf x_j$,
-$K(d) = 2\pi a + \frac{\pi}{d}(a^2 - d^2)\ln\left|\frac{d + a}{d - a}\right|$ ($\to V/d^2$ far away, 9% above
-it at the nearest neighbour), and the voxel's own ball contributes
-$S_{v+1}(i) \mathrel{+}= \int p\,J_v(i, \boldsymbol\omega')\,d\omega'\;(1 - e^{-\sigma_t a})/\sigma_t$.
-`neighbours` (the paper's M) limits the gather to the M nearest voxels (0 = all; the default, since in thin fog
-the far voxels matter as much as the near ones). Order 1 at each voxel is the light's irradiance (`arriving`)
-times its transmittance (`march.light_transmittance`, through every medium) times the phase.
+$T_{ij} = \exp(-\sigma_t\Delta x)$ with the minus sign that Eq. 8 drops). The kernel's size is the exact
+integral of $1/|\mathbf x_i - \mathbf y|^2$ over a ball of the voxel's volume (radius $a = (3V/4\pi)^{1/3}$),
+$K(d) = 2\pi a + \frac{\pi}{d}(a^2 - d^2)\ln\left|\frac{d + a}{d - a}\right|$ ($\to V/d^2$ far away), and the
+voxel's own ball contributes $\chi_l\,S(1 - e^{-\sigma_t a})/\sigma_t$ per degree (Funk–Hecke). The directions
+in which voxel i sees voxel j are not the centres' alone: a near voxel spans up to ±45°, so its angular terms
+are averaged over the source cube (`direction_products`, 3³ Gauss points weighted by the solid angle; cubes,
+unlike balls, cover every direction once). `neighbours` (the paper's M) limits the gather to the M nearest
+voxels (0 = all; the default, since in thin fog the far voxels matter as much as the near ones).
 
-**Directions: a zonal (Legendre) expansion about the light.** Each voxel's $S_v(\boldsymbol\omega)$ is kept as
-$\sum_{l \le L} s_l P_l(\boldsymbol\omega\cdot\mathbf a)$ with $\mathbf a$ the light's propagation direction (for a
-point or spot light, from the light through the voxel). Order 1 is exactly zonal about a:
-$s_l = E\,T\,p_l$ with the phase's Legendre coefficients $p_l = \frac{2l+1}{2}\int p\,P_l\,d\mu$
-(HG: $(2l+1)g^l/4\pi$; computed by Gauss–Legendre quadrature of any phase, so HG, Cornette–Shanks and
-Rayleigh are treated alike and g stays differentiable). By the addition theorem averaged over the azimuth
-about a, $\overline{P_l(\boldsymbol\omega\cdot\boldsymbol\omega')} = P_l(\boldsymbol\omega\cdot\mathbf a)P_l(\boldsymbol\omega'\cdot\mathbf a)$,
-so the gather stays zonal:
-$s^{v+1}_l(i) = p_l\sum_j P_l(\boldsymbol\omega_{ji}\cdot\mathbf a_i)\,\sigma_s(j)T_{ij}K_{ij}\sum_{l'}s^v_{l'}(j)P_{l'}(\boldsymbol\omega_{ji}\cdot\mathbf a_j)$,
-and the self term is $\sigma_s\,a\,\phi(\sigma_t a)\,g_l\,s^v_l$ ($g_l = 4\pi p_l/(2l+1)$, Funk–Hecke).
-**Except l = 1, which is kept whole** (`angular_basis`: $[P_0, \omega_x, \omega_y, \omega_z, P_2, \ldots,
-P_L]$): $P_1(\boldsymbol\omega\cdot\boldsymbol\omega') = \boldsymbol\omega\cdot\boldsymbol\omega'$ needs no
-azimuthal average, and it carries the flux of light scattered many times, which inside a box points out of
-the lit faces rather than along the light. Where the zonal bands l ≥ 2 hold a strong forward lobe, that band
-alone across the axis is inconsistent with them, so it is faded out between mean cosines 0.5 and 0.7 and
-bounded by $s_0$ (`_limit_flux`). Measured against the path tracer (HG g = 0.5, τ = 3, albedo 1, camera inside
-the box): 19% relative RMSE with a purely zonal expansion, 4% with the l = 1 band whole.
+**Directions: spherical harmonics of degree 3 in a fixed frame.** Each voxel's $S_v(\boldsymbol\omega)$ is
+$\sum_k s_k B_k(\boldsymbol\omega)$, $B_k$ the 16 real spherical harmonics l ≤ L = 3 scaled so that
+$\sum_m B_{lm}(\boldsymbol\omega)B_{lm}(\boldsymbol\omega') = P_l(\boldsymbol\omega\cdot\boldsymbol\omega')$
+(`angular_basis`). The phase, expanded in Legendre polynomials with coefficients $p_l$, is then
+$p(\boldsymbol\omega\cdot\boldsymbol\omega') = \sum_k p_{l(k)}B_k(\boldsymbol\omega)B_k(\boldsymbol\omega')$
+exactly (the addition theorem), so the gather is $s^{v+1}_k(i) = p_{l(k)}\sum_j \sigma_s(j)T_{ij}K_{ij}
+\sum_{k'}\langle B_kB_{k'}\rangle_{ij}\,s^v_{k'}(j)$ with no approximation in angle beyond the basis itself.
+The frame is the same for every voxel and light: directional, point and spot lights, and the flux of light
+scattered many times that leaves a box through its side faces, are all held alike (an earlier expansion about
+the light's axis, l ≤ 8, could not: it was 12% off at HG g = 0.8 and 29% seen from inside the box).
 
-Why zonal and not spherical harmonics of low order: forward-peaked phases (HG g = 0.8, Cornette–Shanks) put
-their energy in high l (g^l = 0.17 at l = 8), which SH L2 (9 coefficients, l ≤ 2) would cut to l ≤ 2, while
-11 coefficients spent on one axis keep l ≤ 8; the light's direction is the axis about which orders 1 and 2
-are (exactly, resp. nearly) symmetric. The truncation is not what limits the accuracy at g = 0.8: doubling L
-to 16 changed the τ = 4, g = 0.8 box's error from 15% to 10% seen from outside and not at all from inside; the
-remaining error (10–15%, `benchmarks/results/multiple_error.md`) is the voxel-to-voxel transport of a sharp
-lobe on an 8³ grid.
+**Forward peaks: δ-M.** 16 numbers cannot hold an HG g = 0.8 lobe. δ-M writes the phase as
+$f\,\delta(\boldsymbol\omega\cdot\boldsymbol\omega' - 1)/2\pi + (1 - f)\,p'$ with $f = \chi_{L+1}$ (the
+normalised moment of degree 4: g⁴ for HG, 0 for isotropic and Rayleigh scattering) and $p'$'s moments
+$\chi'_l = (\chi_l - f)/(1 - f)$, l ≤ L: the forward fraction f is light that goes on as if unscattered, and
+what remains is exactly representable (`delta_m_phase`). The orders are computed in the scaled medium,
+$\sigma_s' = (1 - f)\sigma_s$, $\sigma_t' = \sigma_t - f\sigma_s$, lit by the light attenuated with σ_t'.
+The view ray sees them through σ_s' T' = (1 − f) σ_s T e^{fβℓ} (ℓ the column from the point to the camera;
+the march applies σ_s T). Order 1 stays the marcher's exact single scattering; what δ-M's scaled beam adds
+to it — Nakajima & Tanaka's single scattering with the full phase and the scaled transmittances, less the
+exact one: the light scattered into the forward peak and then once toward the camera — is added to the
+source (`_forward_peak_factor`). Without that term the g = 0.8 boxes are 12–15% dark; with it they are within
+3% of the path tracer, seen from outside and from inside (docs/multiple_scattering.md).
 
-**The view ray** adds $\beta\rho(\mathbf x)\sum_{v \ge 2}S_v(\mathbf x, -\mathbf d)$. Every view ray starts
-at the camera, so the direction toward the camera is a function of the position: the summed coefficients are
+**The view ray** adds $\beta\rho(\mathbf x)\,[\sum_k B_k(-\mathbf d)\,c_k(\mathbf x) + \sum_{lights}
+p(\mathbf a\cdot(-\mathbf d))\,F(\mathbf x)]$: the coefficients c (orders ≥ 2, with the view's δ-M factor) are
 interpolated trilinearly to a `VIEW_UPSAMPLING`× finer grid (extrapolated linearly over the half voxel at the
-faces) and evaluated there toward the camera once per frame; the march reads the nearest fine cell, for all
-of a ray's samples before its scan (see `march.march_ray`). Order 1 is the marcher's own (exact) single
-scattering. Orders beyond the last computed one are added as a geometric series (`_geometric_tail`,
-`render.multiple.tail`).
+faces) and evaluated there toward the camera; the forward-peak factors F are computed on that grid; the march
+reads both at the nearest fine cell, for all of a ray's samples before its scan (see `march.march_ray`), and
+takes the phase at the ray's own scattering angle. Within a few fine cells of the camera, where the direction
+to the camera turns across a cell, the harmonics are evaluated with the ray's own direction instead
+(`SegmentedSource.ray_correction`). Orders beyond the last computed one are added as a geometric series
+(`_geometric_tail`, `render.multiple.tail`).
 
-**Cost and memory.** For a homogeneous box lit by a directional light an order is a convolution, applied by
-FFTs (`_convolution_operator`); otherwise (point and spot lights, grid fog) it is a gather over N = grid³
-receivers × N (or M) sources, chunked with `lax.map` (`GATHER_PAIRS` pairs at once) and its geometry cached
-for all orders up to `CACHED_PAIR_TERMS`. The orders run in a Python loop (their number is static,
-`multiple.resolve_orders`). Everything is traced in β, g, ρ and the geometry: a fit compiles once.
-Grid fog: voxel densities are the averages of the trilinear profile (2³ Gauss points per voxel), and the
-transmittance between voxels takes the mean density of `COLUMN_POINTS` points on the segment (nearest voxel);
-box fog's is exact. Light exchanged between different media (a fog box inside the atmosphere) is not modelled:
-each bounded medium scatters its own light (the other media still attenuate the light reaching it).
+**Cost and memory.** For a homogeneous box an order is a convolution (any light), applied by FFTs
+(`_convolution_operator`); grid fog uses a gather over N = grid³ receivers × N (or M) sources, chunked with
+`lax.map` (`GATHER_PAIRS` pairs at once) and its geometry cached for all orders up to `CACHED_PAIR_TERMS`. The
+orders run in a Python loop (their number is static, `multiple.resolve_orders`). Everything is traced in β, g,
+ρ and the geometry: a fit compiles once. Grid fog: voxel densities are the averages of the trilinear profile
+(2³ Gauss points per voxel), and the transmittance between voxels takes the mean density of `COLUMN_POINTS`
+points on the segment (nearest voxel); box fog's is exact. Light exchanged between different media (a fog box
+inside the atmosphere) is not modelled: each bounded medium scatters its own light (the other media still
+attenuate the light reaching it).
 """
 
 from __future__ import annotations
@@ -77,19 +76,22 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ._intersect import ray_box
 from .march import _phi, light_transmittance
 from .media import BoxFog
 from .multiple import MultipleSource
 
-# The degree L of the voxels' spherical-harmonic radiance: (L + 1)² = 9 numbers per voxel and channel. δ-M keeps
-# the phase's moments up to L and treats the rest of its forward peak as unscattered (`delta_m_phase`).
-SH_DEGREE = 2
+# The degree L of the voxels' spherical-harmonic radiance: (L + 1)² = 16 numbers per voxel and channel. δ-M keeps
+# the phase's moments up to L and treats the rest of its forward peak as unscattered (`delta_m_phase`). L = 2 is
+# as good for directional light but 8% off the path tracer for HG g = 0.8 lit by a point or spot light (L = 3:
+# 3.6%); measured in docs/multiple_scattering.md.
+SH_DEGREE = 3
 # Gauss–Legendre nodes for the phase's Legendre coefficients (a g = 0.99 CS lobe needs ~100).
 PHASE_QUADRATURE_NODES = 256
 # The largest δ-M forward fraction f (1 − f divides the scaled moments).
 MAX_FORWARD_FRACTION = 0.95
 # Gauss–Legendre points per axis over a source voxel that give the directions in which it is seen.
-CUBE_NODES = 3
+CUBE_NODES = 2
 # Receiver–source pairs evaluated at once in a gather (memory: pairs × (L + 1)⁴ numbers).
 GATHER_PAIRS = 1 << 16
 # Pair terms up to which the gather's geometry is computed once for all orders; above it, it is recomputed by
@@ -97,6 +99,10 @@ GATHER_PAIRS = 1 << 16
 CACHED_PAIR_TERMS = 1 << 22
 # Fine cells per voxel and axis of the table the view march reads (nearest cell; see `SegmentedSource`).
 VIEW_UPSAMPLING = 4
+# The radius (fine cells) around the camera within which the view ray's own direction is used
+# (`SegmentedSource.ray_correction`), and the Gauss–Legendre nodes over it.
+NEAR_CAMERA_RADIUS_CELLS = 3.0
+NEAR_CAMERA_NODES = 8
 # The largest ratio of successive orders the geometric tail extrapolates with (albedo-1 fog converges slowly).
 MAX_TAIL_RATIO = 0.98
 # Points on a voxel-to-voxel segment that average a grid fog's density for its transmittance.
@@ -198,7 +204,8 @@ def direction_products(offset_cells, spacing):
     weights = jnp.asarray(sub_w, dtype) / r2
     weights = weights / jnp.sum(weights, axis=-1, keepdims=True)
     basis = angular_basis(directions)
-    return jnp.einsum("...q,...qk,...qm->...km", weights, basis, basis)
+    # A broadcast sum, not an einsum (XLA's CPU batched small products are slow).
+    return jnp.sum((weights[..., None] * basis)[..., :, :, None] * basis[..., :, None, :], axis=-3)
 
 
 class _Voxels:
@@ -257,31 +264,93 @@ def _stencil(grid, neighbours):
 
 
 class SegmentedSource(MultipleSource):
-    r"""Orders ≥ 2 of one bounded medium as the view rays see them: $\sum_{v\ge2}S_v$ toward the camera (the
-    lights' units per sr), `radiance` (m³, c) on a fine grid of m = `VIEW_UPSAMPLING` × grid cells per axis
-    over the box, filled by trilinear interpolation between the voxel centres and read by the march at the
-    nearest fine cell.
+    r"""Orders ≥ 2 of one bounded medium as the view rays see them, on a fine grid of m = `VIEW_UPSAMPLING` ×
+    grid cells per axis over the box (filled by trilinear interpolation between the voxel centres), read by
+    the march at the nearest fine cell, one row per sample:
 
-    Every view ray starts at the camera, so the direction toward the camera is a function of the position:
-    the Legendre series is evaluated once per voxel, not per march sample. And one row gathered per sample
-    is what XLA's CPU loop does fast: eight (a trilinear read in the march) cost 10× the whole
-    single-scattering sample, the nearest fine cell +20% (measured, benchmarks/results/multiple_time.json).
+    - `table` (m³, 1 + lights, c): row 0 the δ-M diffuse orders' harmonics evaluated toward the camera from the
+      cell's centre (with the view ray's δ-M factor); row 1 + i light i's forward-peak single-scattering factor
+      $E(T'e^{f\beta\ell} - T)$ (`_forward_peak_factor`), which the march multiplies by the phase at the ray's
+      own scattering angle;
+    - `coefficients` (m³, K, c): the harmonics themselves (with 1 − f), for `ray_correction`: within
+      `near_radius` of the camera the direction to the camera turns across a cell, so there the ray's own
+      direction is used.
+
+    Why so: with the cell centre's direction everywhere, HG g = 0.8 seen from inside the box was 5.6% off the
+    path tracer, with each sample's own direction 2.4%; but gathering the K·c harmonics at every sample costs
+    15× the single-scattering march (XLA's CPU gather), one row per sample and a few nodes per ray a fraction.
     `medium_index`: which of the march's density tuples is this medium's.
     """
 
-    radiance: jax.Array
+    table: jax.Array
+    coefficients: jax.Array
+    camera: jax.Array
+    near_radius: jax.Array
+    forward_beta: jax.Array
+    lights: tuple
+    phase: object
     box_min: jax.Array
     box_max: jax.Array
     beta: jax.Array
     cells: int
     medium_index: int
 
-    def source(self, position, direction, densities):
+    def _cell(self, position):
         m = self.cells
         scale = m / (self.box_max - self.box_min)
-        cell = jnp.clip(((position - self.box_min) * scale).astype(jnp.int32), 0, m - 1)
-        index = (cell[0] * m + cell[1]) * m + cell[2]
-        return self.beta * densities[self.medium_index][0] * self.radiance[index]
+        return jnp.clip(((position - self.box_min) * scale).astype(jnp.int32), 0, m - 1)
+
+    def _phases(self, position, toward_camera):
+        """The phase at each light's scattering angle toward the camera (lights,)."""
+        phases = []
+        for light in self.lights:
+            if light.positional:
+                propagation = position - light.position
+                propagation = propagation / jnp.maximum(jnp.linalg.norm(propagation), 1e-9)
+            else:
+                propagation = -light.to_light
+            phases.append(self.phase(jnp.dot(propagation, toward_camera)))
+        return jnp.stack(phases)
+
+    def _index(self, position):
+        m = self.cells
+        cell = self._cell(position)
+        return (cell[0] * m + cell[1]) * m + cell[2]
+
+    def source(self, position, direction, densities):
+        row = self.table[self._index(position)]  # (1 + lights, c): one gather
+        # A truncated series (or the extrapolation to the faces) may dip below 0: radiance does not.
+        value = jnp.maximum(row[0], 0.0)
+        phases = self._phases(position, -direction)
+        for i in range(len(self.lights)):
+            value = value + phases[i] * row[1 + i]
+        return self.beta * densities[self.medium_index][0] * value
+
+    def ray_correction(self, media, origin, direction, t_start, t_end):
+        r"""Near the camera (within `near_radius` of it, in the fog) the direction to the camera turns across a
+        fine cell, so there the diffuse orders are taken from the harmonics at the camera and their gradient,
+        evaluated with the ray's own direction: $\int T\,\beta\rho\,(S_{near} - S_{table})\,dt$ over that
+        stretch of the ray by `NEAR_CAMERA_NODES` Gauss–Legendre nodes, added to the marched radiance. (Doing
+        it per march sample instead cost as much as the march itself: XLA's CPU loop.)"""
+        t_enter, t_exit = ray_box(origin, direction, self.box_min, self.box_max)
+        a = jnp.maximum(jnp.maximum(t_enter, t_start), 0.0)
+        b = jnp.minimum(jnp.minimum(t_exit, t_end), self.near_radius)
+        length = jnp.maximum(b - a, 0.0)
+        x, w = np.polynomial.legendre.leggauss(NEAR_CAMERA_NODES)
+        basis = angular_basis(-direction)
+        total = 0.0
+        for node, weight in zip(x, w):
+            t = a + 0.5 * (node + 1.0) * length
+            position = origin + t * direction
+            (column,) = media[self.medium_index].columns_between(origin, direction, t)
+            view_gain = jnp.exp(self.forward_beta * column)  # the view's δ-M factor (see `build_medium`)
+            index = self._index(position)
+            near = jnp.maximum(jnp.sum(basis[:, None] * self.coefficients[index], axis=0) * view_gain, 0.0)
+            table = jnp.maximum(self.table[index, 0], 0.0)
+            transmittance = light_transmittance(media, origin, direction, t)
+            rho = media[self.medium_index].densities(position)[0]
+            total = total + 0.5 * weight * length * transmittance * self.beta * rho * (near - table)
+        return total
 
 
 def _upsample(values, grid, cells, dtype):
@@ -415,22 +484,25 @@ def _convolution_operator(voxels, sigma_s, sigma_t, extinction, p_k, chi_k, sten
     size_k = products.shape[-1]
     upper_k, upper_k2 = np.triu_indices(size_k)
     kernel = products[..., upper_k, upper_k2, None] * weight[..., None, :]  # (…, pairs, c)
-    # Offset o sits at index o mod 2n of the periodic table.
+    # Offset o sits at index o mod 2n of the periodic table; the transformed axes go last (contiguous: the
+    # batched FFTs are several times faster so on the CPU).
     kernel = jnp.roll(jnp.pad(kernel, [(0, 1)] * 3 + [(0, 0)] * 2), shift=(-(n - 1),) * 3, axis=(0, 1, 2))
-    pair_hat = jnp.fft.rfftn(kernel, axes=(0, 1, 2))
+    pair_hat = jnp.fft.rfftn(jnp.moveaxis(kernel, (0, 1, 2), (-3, -2, -1)), axes=(-3, -2, -1))  # (pairs, c, …)
     pair_index = np.zeros((size_k, size_k), np.int64)
     pair_index[upper_k, upper_k2] = np.arange(upper_k.size)
     pair_index[upper_k2, upper_k] = np.arange(upper_k.size)
-    kernel_hat = pair_hat[..., pair_index, :]  # (…, k, k', c)
+    kernel_hat = pair_hat[pair_index]  # (k, k', c, …)
     own = (sigma_s * voxels.radius * _phi(sigma_t * voxels.radius))[:, None, :] * chi_k[:, None]
 
     def apply(s):
-        field = s.reshape((n, n, n) + s.shape[1:])
-        field = jnp.pad(field, [(0, n)] * 3 + [(0, 0)] * 2)
-        field_hat = jnp.fft.rfftn(field, axes=(0, 1, 2))  # (…, k', c)
-        gathered_hat = jnp.einsum("xyzkmc,xyzmc->xyzkc", kernel_hat, field_hat)
-        gathered = jnp.fft.irfftn(gathered_hat, s=(size,) * 3, axes=(0, 1, 2))[:n, :n, :n]
-        return p_k[:, None] * gathered.reshape(s.shape).astype(s.dtype) + own * s
+        field = jnp.moveaxis(s.reshape((n, n, n) + s.shape[1:]), (0, 1, 2), (-3, -2, -1))  # (k', c, n, n, n)
+        field = jnp.pad(field, [(0, 0)] * 2 + [(0, n)] * 3)
+        field_hat = jnp.fft.rfftn(field, axes=(-3, -2, -1))
+        # A broadcast sum, not an einsum: XLA's CPU batched small matrix products are 4× slower here.
+        gathered_hat = jnp.sum(kernel_hat * field_hat[None], axis=1)
+        gathered = jnp.fft.irfftn(gathered_hat, s=(size,) * 3, axes=(-3, -2, -1))[..., :n, :n, :n]
+        gathered = jnp.moveaxis(gathered, (-3, -2, -1), (0, 1, 2)).reshape(s.shape)
+        return p_k[:, None] * gathered.astype(s.dtype) + own * s
 
     return apply
 
@@ -483,17 +555,19 @@ def build_medium(index, medium, media, scene, options, orders) -> SegmentedSourc
             total = total + s
         if options.tail and previous is not None:
             total = total + _geometric_tail(s, previous, sigma_s)
-    # Coefficients at the fine cells, evaluated toward the camera from each fine cell's own centre (the
-    # direction to the camera turns fastest near it: a camera inside the fog).
     fine_total = _upsample(total.reshape(total.shape[0], -1), options.grid, cells, dtype).reshape(
         (-1,) + total.shape[1:])
-    radiance = jnp.einsum("nk,nkc->nc", angular_basis(toward_camera), fine_total) * (1.0 - forward) * view_gain
-    for light in scene.lights:
-        radiance = radiance + _forward_peak_single(fine, toward_camera, view_gain, media, light, phase, medium,
-                                                   forward_beta)
-    # A truncated series (or the extrapolation to the faces) may dip below 0: radiance does not.
-    return SegmentedSource(radiance=jnp.maximum(radiance, 0.0), box_min=medium.box_min, box_max=medium.box_max,
-                           beta=beta, cells=cells, medium_index=index)
+    fine_total = fine_total * (1.0 - forward)
+    radiance = jnp.einsum("nk,nkc->nc", angular_basis(toward_camera), fine_total) * view_gain
+    forward_factors = jnp.stack([_forward_peak_factor(fine, view_gain, media, light, medium, forward_beta)
+                                 for light in scene.lights])
+    table = jnp.concatenate([radiance[:, None, :], jnp.moveaxis(forward_factors, 0, 1)], axis=1)
+    medium_spacing = (medium.box_max - medium.box_min) / cells
+    return SegmentedSource(table=table, coefficients=fine_total, camera=scene.camera.position,
+                           near_radius=NEAR_CAMERA_RADIUS_CELLS * jnp.max(medium_spacing), forward_beta=forward_beta,
+                           lights=tuple(scene.lights),
+                           phase=phase, box_min=medium.box_min, box_max=medium.box_max, beta=beta, cells=cells,
+                           medium_index=index)
 
 
 def _scaled_light(x, media, light, medium, forward_beta):
@@ -508,18 +582,18 @@ def _scaled_light(x, media, light, medium, forward_beta):
     return irradiance, transmittance, transmittance * jnp.exp(forward_beta * own), -to_light
 
 
-def _forward_peak_single(points, toward_camera, view_gain, media, light, phase, medium, forward_beta):
-    r"""$p(\mu)\,E\,(T'_{light}\,e^{f\beta\ell} - T_{light})$ at `points` (n, c), μ between the light's
-    propagation and the way to the camera: Nakajima & Tanaka's (1988) single scattering in the δ-M medium
-    (full phase, scaled transmittances) less the marcher's exact one, per unit σ_s and view transmittance.
-    It is the light scattered into the forward peak (which δ-M keeps in the beam) and then once toward the
-    camera; without it the g = 0.8 boxes are 12–15% dark."""
+def _forward_peak_factor(points, view_gain, media, light, medium, forward_beta):
+    r"""$E\,(T'_{light}\,e^{f\beta\ell} - T_{light})$ at `points` (n, c); times the phase at the scattering angle
+    it is Nakajima & Tanaka's (1988) single scattering in the δ-M medium (full phase, scaled transmittances)
+    less the marcher's exact one, per unit σ_s and view transmittance: the light scattered into the forward
+    peak (which δ-M keeps in the beam) and then once toward the camera. Without it the g = 0.8 boxes are
+    12–15% dark."""
 
-    def one(x, to_camera, gain):
-        irradiance, transmittance, scaled, propagation = _scaled_light(x, media, light, medium, forward_beta)
-        return phase(jnp.dot(propagation, to_camera)) * irradiance * (scaled * gain - transmittance)
+    def one(x, gain):
+        irradiance, transmittance, scaled, _ = _scaled_light(x, media, light, medium, forward_beta)
+        return irradiance * (scaled * gain - transmittance)
 
-    return jax.vmap(one)(points, toward_camera, view_gain)
+    return jax.vmap(one)(points, view_gain)
 
 
 def _fine_centres(medium, cells):

@@ -98,7 +98,7 @@ def test_angular_basis_obeys_the_addition_theorem():
     b /= np.linalg.norm(b, axis=-1, keepdims=True)
     ba, bb = np.asarray(ms.angular_basis(jnp.asarray(a))), np.asarray(ms.angular_basis(jnp.asarray(b)))
     mu = np.sum(a * b, axis=-1)
-    legendre = [np.ones_like(mu), mu, 0.5 * (3 * mu ** 2 - 1)]
+    legendre = [np.ones_like(mu), mu, 0.5 * (3 * mu ** 2 - 1), 0.5 * (5 * mu ** 3 - 3 * mu)]
     start = 0
     for l in range(ms.SH_DEGREE + 1):
         block = slice(start, start + 2 * l + 1)
@@ -220,13 +220,15 @@ def test_orders_for_ratio():
 
 def test_orders_resolved_at_load_and_thin_fog_builds_nothing():
     thick = scatter_jax.load_scene(box_doc(0.03))
-    thin = scatter_jax.load_scene(box_doc(0.0001))  # q = 0.0066 < tolerance 0.01
+    thin = scatter_jax.load_scene(box_doc(0.0001))  # q = 0.006 < tolerance 0.03
     given = scatter_jax.load_scene(box_doc(0.03, multiple_options={"orders": 3}))
     assert thick.options.multiple.resolved[0] >= 5
     assert thin.options.multiple.resolved == (1,)
     assert given.options.multiple.resolved == (3,)
-    # Wigner's escape estimate: q = ϖ τ̄/(1 + τ̄), τ̄ = σ_t · 2s/3 for a cube of side s.
-    assert multiple.order_ratio(thick.media[0]) == pytest.approx(2.0 / 3.0 * 3.0 / (1.0 + 2.0), rel=1e-6)
+    # Wigner's escape estimate in the δ-M scaled medium: q = ϖ' τ̄'/(1 + τ̄'), τ̄' = σ_t' · 2s/3 for a cube of
+    # side s, σ_s' = (1 − f)σ_s with f = g^{L+1} (HG g = 0.5, albedo 1).
+    scaled = 0.03 * (1.0 - 0.5 ** (ms.SH_DEGREE + 1)) * 200.0 / 3.0
+    assert multiple.order_ratio(thick.media[0]) == pytest.approx(scaled / (1.0 + scaled), rel=1e-5)
     # A thin fog builds no source: "multiple" renders exactly the single-scattering image.
     assert ms.build(thin, thin.media, thin.options.multiple) == []
     np.testing.assert_array_equal(scatter_jax.render(thin), scatter_jax.render(thin, scattering="single"))
@@ -262,7 +264,12 @@ CASES = {
                                      32768),
     "inside-hg0.5-tau3-albedo1": (0.03, 0.0, {"kind": "hg", "g": 0.5}, "inside", None, 16384),
     "outside-hg0.8-tau4-albedo1": (0.04, 0.0, {"kind": "hg", "g": 0.8}, "outside", None, 65536),
+    "inside-hg0.8-tau4-albedo1": (0.04, 0.0, {"kind": "hg", "g": 0.8}, "inside", None, 98304),
+    "inside-cs0.8-tau4-albedo0.9": (0.036, 0.004, {"kind": "cornette_shanks", "g": 0.8}, "inside", None, 131072),
     "point-hg0.3-tau2-albedo0.95": (0.019, 0.001, {"kind": "hg", "g": 0.3}, "outside", [POINT], 16384),
+    "point-hg0.8-tau2-albedo0.95": (0.019, 0.001, {"kind": "hg", "g": 0.8}, "outside", [POINT], 393216),
+    "spot-cs0.8-tau3-albedo0.95": (0.0285, 0.0015, {"kind": "cornette_shanks", "g": 0.8}, "outside", [SPOT],
+                                   524288),
     "spot-hg0.3-tau2-albedo0.95": (0.019, 0.001, {"kind": "hg", "g": 0.3}, "outside", [SPOT], 16384),
 }
 FAST = {"outside-hg0.5-tau3-albedo1"}
