@@ -103,6 +103,9 @@ VIEW_UPSAMPLING = 4
 # (`SegmentedSource.ray_correction`), and the Gauss–Legendre nodes over it.
 NEAR_CAMERA_RADIUS_CELLS = 3.0
 NEAR_CAMERA_NODES = 8
+# Reads of the table per view ray at least (`SegmentedSource.ray_source`): consecutive march samples beyond that
+# share one (a fine cell spans several samples at 128 and more).
+TABLE_READS_PER_RAY = 64
 # The largest ratio of successive orders the geometric tail extrapolates with (albedo-1 fog converges slowly).
 MAX_TAIL_RATIO = 0.98
 # Points on a voxel-to-voxel segment that average a grid fog's density for its transmittance.
@@ -317,14 +320,32 @@ class SegmentedSource(MultipleSource):
         cell = self._cell(position)
         return (cell[0] * m + cell[1]) * m + cell[2]
 
-    def source(self, position, direction, densities):
+    def _value(self, position, toward_camera):
+        """The table's source per unit β ρ at one position (c,)."""
         row = self.table[self._index(position)]  # (1 + lights, c): one gather
         # A truncated series (or the extrapolation to the faces) may dip below 0: radiance does not.
         value = jnp.maximum(row[0], 0.0)
-        phases = self._phases(position, -direction)
+        phases = self._phases(position, toward_camera)
         for i in range(len(self.lights)):
             value = value + phases[i] * row[1 + i]
-        return self.beta * densities[self.medium_index][0] * value
+        return value
+
+    def source(self, position, direction, densities):
+        return self.beta * densities[self.medium_index][0] * self._value(position, -direction)
+
+    def ray_source(self, positions, direction, densities):
+        """The table read at every stride-th sample (the middle one of each group; stride = samples //
+        `TABLE_READS_PER_RAY`, at least 1) and held over its group, times each sample's own density: samples
+        closer than a fine cell read the same row anyway, and the reads, not the march, are what cost (XLA's
+        CPU gather; measured: 128 samples, 320×180, 2.70× single with every sample read, 2.44× with every
+        second)."""
+        n = positions.shape[0]
+        stride = max(1, n // TABLE_READS_PER_RAY)
+        groups = -(-n // stride)
+        middle = np.minimum(np.arange(groups) * stride + stride // 2, n - 1)
+        values = jax.vmap(lambda x: self._value(x, -direction))(positions[middle])
+        values = jnp.repeat(values, stride, axis=0)[:n]
+        return self.beta * densities[self.medium_index][0][:, None] * values
 
     def ray_correction(self, media, origin, direction, t_start, t_end):
         r"""Near the camera (within `near_radius` of it, in the fog) the direction to the camera turns across a
