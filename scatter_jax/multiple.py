@@ -41,11 +41,10 @@ class MultipleOptions:
     orders up to `orders` exactly, as the error report's per-order columns).
 
     Defaults: the segmented method on an 8³ grid gathering from all voxels, orders resolved to a tolerance
-    of 1%, with the geometric tail. Measured (benchmarks/results/multiple_error.md, multiple_time.json): within
-    5% relative RMSE of the path tracer for box fog of optical thickness ≤ 3–4 and any albedo with phases of
-    mean cosine ≤ 0.6 (HG g = 0.8: 10–15%); 2.2× the single-scattering time at 320×180, 3.2–3.8× at 64×48,
-    where the grid's fixed cost is as large as the march. A finer grid (12, 16) costs more and, measured at
-    g = 0.8, helps by 2–3 points.
+    of 3%, with the geometric tail. Measured (docs/multiple_scattering.md, benchmarks/results/multiple_error.md,
+    multiple_time.json): within 5% relative RMSE of the path tracer for box fog of optical thickness ≤ 4 and
+    any albedo, HG g up to 0.8, Cornette–Shanks and Rayleigh phases, directional, point and spot lights,
+    camera inside or outside (τ = 10 is worse, the 8³ voxels being over a mean free path wide).
     """
 
     method: str = "segmented"

@@ -16,7 +16,7 @@ The geometric series $1/(1 - f_{ms})$ sums the orders beyond the second, assumin
 fraction as the second. The view march's source gains $\sigma_s(\mathbf x)\,E\,\Psi_{ms}$ (isotropic: its
 phase is not applied at $\mathbf x$), Hillaire's Eq. 10–11.
 
-Two changes to Hillaire's recipe, both measured against the path tracer (docs/notes/multiple_lut.md) and
+Two changes to Hillaire's recipe, both measured against the path tracer (docs/multiple_scattering.md) and
 neither adding a dimension to the table:
 
 - the light's first scattering toward $\mathbf x$ uses the media's own phase functions,
@@ -80,7 +80,7 @@ _INV_4PI = 1.0 / (4.0 * math.pi)
 # and they bring a low sun's sky from 6% to 4% of the path tracer); "isotropic": Hillaire's p_u everywhere;
 # "smooth": p_u for HG and Cornette–Shanks phases only, whose peaks 64 directions do not resolve (better for
 # the shaded side of a height fog, far worse for forward fog seen from the sun's side). Measurements of all
-# three: docs/notes/multiple_lut.md.
+# three: docs/multiple_scattering.md.
 FIRST_SCATTERING = "media"
 # Whether J is scaled by the series 1/(1 − f_ms) as Ψ is (the orders beyond the second as anisotropic as
 # it) or left at the second order's (those orders isotropic). Against the path tracer, for HG g = 0.8 fog

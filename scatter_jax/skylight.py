@@ -5,7 +5,7 @@ taken *isotropic*: its mean over directions at the point's altitude,
 $\bar L_{sky}(\mathbf x) = \sum_l E_l\,\Psi_{ms}(h, \mu_l)$, which is exactly what Hillaire's multiple-scattering
 table holds (`multiple_lut.AltitudeLUT`: the mean over 4π of the radiance of orders ≥ 1 arriving at
 altitude h, per unit irradiance, with the isotropic-phase assumption of Hillaire 2020 sec. 5.5). Its error
-against the path tracer is measured in `tests/test_multiple_lut.py` and docs/notes/multiple_lut.md.
+against the path tracer is measured in `tests/test_multiple_lut.py` and docs/multiple_scattering.md.
 
 How it reaches each fog:
 
