@@ -488,27 +488,28 @@ def _convolution_operator(voxels, sigma_s, sigma_t, extinction, p_k, chi_k, sten
     n = voxels.grid
     size = 2 * n
     dtype = sigma_s.dtype
-    r = np.arange(-(n - 1), n)
-    offsets = np.stack(np.meshgrid(r, r, r, indexing="ij"), axis=-1)  # (2n−1)³ × 3 cells
-    keep = np.any(offsets != 0, axis=-1)
+    # The periodic table's offsets directly: index i holds offset i (i < n) or i − 2n (i ≥ n; −n lies outside
+    # the support), so no padding or rolling is needed.
+    r = np.where(np.arange(size) < n, np.arange(size), np.arange(size) - size)
+    offsets = np.stack(np.meshgrid(r, r, r, indexing="ij"), axis=-1).reshape(-1, 3)  # (2n)³ × 3 cells
+    keep = np.any(offsets != 0, axis=-1) & np.all(np.abs(offsets) <= n - 1, axis=-1)
     if stencil is not None:
         allowed = {tuple(o) for o in np.asarray(stencil)}
-        keep &= np.array([tuple(o) in allowed for o in offsets.reshape(-1, 3)]).reshape(keep.shape)
+        keep &= np.array([tuple(o) in allowed for o in offsets])
     displacement = jnp.asarray(offsets, dtype) * voxels.spacing
     distance = jnp.sqrt(jnp.sum(displacement * displacement, axis=-1))
     keep = jnp.asarray(keep)
     distance_safe = jnp.where(keep, distance, 1.0)
     weight = jnp.where(keep, ball_kernel(distance_safe, voxels.radius), 0.0)[..., None] * \
         jnp.exp(-(voxels.density[0] * distance_safe)[..., None] * extinction) * sigma_s[0]
-    products = _offset_products(voxels)  # (…, K, K)
-    # The kernels are symmetric in (k, k'): transform the upper triangle only.
+    products = direction_products(jnp.asarray(offsets, dtype), voxels.spacing)  # (P, K, K)
+    # The kernels are symmetric in (k, k'): transform the upper triangle only, with the transformed axes last
+    # (contiguous: the batched FFTs are several times faster so on the CPU).
     size_k = products.shape[-1]
     upper_k, upper_k2 = np.triu_indices(size_k)
-    kernel = products[..., upper_k, upper_k2, None] * weight[..., None, :]  # (…, pairs, c)
-    # Offset o sits at index o mod 2n of the periodic table; the transformed axes go last (contiguous: the
-    # batched FFTs are several times faster so on the CPU).
-    kernel = jnp.roll(jnp.pad(kernel, [(0, 1)] * 3 + [(0, 0)] * 2), shift=(-(n - 1),) * 3, axis=(0, 1, 2))
-    pair_hat = jnp.fft.rfftn(jnp.moveaxis(kernel, (0, 1, 2), (-3, -2, -1)), axes=(-3, -2, -1))  # (pairs, c, …)
+    kernel = products[:, upper_k, upper_k2, None] * weight[:, None, :]  # (P, pairs, c)
+    kernel = jnp.transpose(kernel, (1, 2, 0)).reshape(kernel.shape[1:] + (size,) * 3)
+    pair_hat = jnp.fft.rfftn(kernel, axes=(-3, -2, -1))  # (pairs, c, …)
     pair_index = np.zeros((size_k, size_k), np.int64)
     pair_index[upper_k, upper_k2] = np.arange(upper_k.size)
     pair_index[upper_k2, upper_k] = np.arange(upper_k.size)
