@@ -580,7 +580,7 @@ def build_medium(index, medium, media, scene, options, orders) -> SegmentedSourc
     fine_total = _upsample(total.reshape(total.shape[0], -1), options.grid, cells, dtype).reshape(
         (-1,) + total.shape[1:])
     fine_total = fine_total * (1.0 - forward)
-    radiance = jnp.einsum("nk,nkc->nc", angular_basis(toward_camera), fine_total) * view_gain
+    radiance = jnp.sum(angular_basis(toward_camera)[:, :, None] * fine_total, axis=1) * view_gain
     forward_factors = jnp.stack([_forward_peak_factor(fine, view_gain, media, light, medium, forward_beta)
                                  for light in scene.lights])
     table = jnp.concatenate([radiance[:, None, :], jnp.moveaxis(forward_factors, 0, 1)], axis=1)

@@ -272,7 +272,7 @@ CASES = {
                                    524288),
     "spot-hg0.3-tau2-albedo0.95": (0.019, 0.001, {"kind": "hg", "g": 0.3}, "outside", [SPOT], 16384),
 }
-FAST = {"outside-hg0.5-tau3-albedo1"}
+FAST = {"outside-hg0.5-tau3-albedo1", "outside-hg0.8-tau4-albedo1"}
 
 
 # Known gaps (strict, so that the day one passes its mark must go).

@@ -27,6 +27,7 @@ pytestmark = [pytest.mark.reference]
 
 SPP = 16384
 SPP_CORNETTE_SHANKS = 32768  # its sharper lobe doubles Mitsuba's noise at the same spp
+SPP_FORWARD = 131072  # HG g = 0.8: Mitsuba's noise is 4× that of g = 0.5 at the same spp
 SEEDS = (0, 1, 2, 3)
 ACCURACY = 0.05
 NOISE_CEILING = 0.02
@@ -40,6 +41,10 @@ CASES = [
                  id="outside-cs0.6-tau2-albedo0.9"),
     pytest.param("inside", {"kind": "rayleigh"}, 0.019, 0.001, marks=pytest.mark.slow,
                  id="inside-rayleigh-tau2-albedo0.95"),
+    pytest.param("outside", {"kind": "hg", "g": 0.8}, 0.04, 0.0, marks=pytest.mark.slow,
+                 id="outside-hg0.8-tau4-albedo1"),
+    pytest.param("inside", {"kind": "hg", "g": 0.8}, 0.04, 0.0, marks=pytest.mark.slow,
+                 id="inside-hg0.8-tau4-albedo1"),
 ]
 
 
@@ -52,6 +57,8 @@ def test_multiple_scattering_methods_match_mitsuba(camera, phase, beta, absorpti
     ours = np.asarray(scatter_jax.render(scene), float)
     single = np.asarray(scatter_jax.render(scene, scattering="single"), float)
     spp = SPP_CORNETTE_SHANKS if phase["kind"] == "cornette_shanks" else SPP
+    if phase.get("g", 0.0) >= 0.8:
+        spp = SPP_FORWARD
     reference, noise = render_mitsuba(doc, spp, seeds=SEEDS, max_depth=-1)
     rmse = relative_rmse(ours, reference)
     error = math.sqrt(max(rmse * rmse - noise * noise, 0.0))
