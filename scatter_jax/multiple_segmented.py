@@ -513,7 +513,6 @@ def _convolution_operator(voxels, sigma_s, sigma_t, extinction, p_k, chi_k, sten
     pair_index = np.zeros((size_k, size_k), np.int64)
     pair_index[upper_k, upper_k2] = np.arange(upper_k.size)
     pair_index[upper_k2, upper_k] = np.arange(upper_k.size)
-    kernel_hat = pair_hat[pair_index]  # (k, k', c, …)
     own = (sigma_s * voxels.radius * _phi(sigma_t * voxels.radius))[:, None, :] * chi_k[:, None]
 
     def apply(s):
@@ -521,7 +520,7 @@ def _convolution_operator(voxels, sigma_s, sigma_t, extinction, p_k, chi_k, sten
         field = jnp.pad(field, [(0, 0)] * 2 + [(0, n)] * 3)
         field_hat = jnp.fft.rfftn(field, axes=(-3, -2, -1))
         # A broadcast sum, not an einsum: XLA's CPU batched small matrix products are 4× slower here.
-        gathered_hat = jnp.sum(kernel_hat * field_hat[None], axis=1)
+        gathered_hat = jnp.sum(pair_hat[pair_index] * field_hat[None], axis=1)
         gathered = jnp.fft.irfftn(gathered_hat, s=(size,) * 3, axes=(-3, -2, -1))[..., :n, :n, :n]
         gathered = jnp.moveaxis(gathered, (-3, -2, -1), (0, 1, 2)).reshape(s.shape)
         return p_k[:, None] * gathered.astype(s.dtype) + own * s
