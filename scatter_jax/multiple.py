@@ -74,7 +74,6 @@ class MultipleSource(eqx.Module):
         tuples with a leading axis n; (n, c). A method may do per-ray work once here."""
         return jax.vmap(lambda x, rho: self.source(x, direction, rho))(positions, densities)
 
-
     def ray_correction(self, media, origin, direction, t_start, t_end):
         """Radiance (c,) a method adds to a view ray after its march (none by default): a per-ray part of
         the source that the march's samples do not resolve."""

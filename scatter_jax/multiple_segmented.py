@@ -305,15 +305,9 @@ class SegmentedSource(MultipleSource):
 
     def _phases(self, position, toward_camera):
         """The phase at each light's scattering angle toward the camera (lights,)."""
-        phases = []
-        for light in self.lights:
-            if light.positional:
-                propagation = position - light.position
-                propagation = propagation / jnp.maximum(jnp.linalg.norm(propagation), 1e-9)
-            else:
-                propagation = -light.to_light
-            phases.append(self.phase(jnp.dot(propagation, toward_camera)))
-        return jnp.stack(phases)
+        # The light propagates along −to_light (`Light.arriving`, as for order 1 and the forward-peak factor).
+        return jnp.stack([self.phase(-jnp.dot(light.arriving(position)[0], toward_camera))
+                          for light in self.lights])
 
     def _index(self, position):
         m = self.cells
@@ -349,7 +343,7 @@ class SegmentedSource(MultipleSource):
 
     def ray_correction(self, media, origin, direction, t_start, t_end):
         r"""Near the camera (within `near_radius` of it, in the fog) the direction to the camera turns across a
-        fine cell, so there the diffuse orders are taken from the harmonics at the camera and their gradient,
+        fine cell, so there the diffuse orders are taken from the fine cell's harmonics (`coefficients`)
         evaluated with the ray's own direction: $\int T\,\beta\rho\,(S_{near} - S_{table})\,dt$ over that
         stretch of the ray by `NEAR_CAMERA_NODES` Gauss–Legendre nodes, added to the marched radiance. (Doing
         it per march sample instead cost as much as the march itself: XLA's CPU loop.)"""
