@@ -186,8 +186,6 @@ def march_ray(media, lights, origin, direction, t_near, t_far, jitter, samples, 
 
     init = (jnp.ones((channels,), dtype), jnp.zeros((channels,), dtype))
     (transmittance, radiance), _ = jax.lax.scan(step, init, segments)
-    if multiple is not None:
-        radiance = radiance + multiple.ray_correction(media, origin, direction, t_near, t_end)
 
     hits_surface = jnp.isfinite(t_surface) & (t_surface <= t_far) & (t_surface < t_ground)
     hits_ground = jnp.isfinite(t_ground) & (t_ground <= t_far) & ~hits_surface

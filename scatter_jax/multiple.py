@@ -74,9 +74,11 @@ class MultipleSource(eqx.Module):
         tuples with a leading axis n; (n, c). A method may do per-ray work once here."""
         return jax.vmap(lambda x, rho: self.source(x, direction, rho))(positions, densities)
 
-    def ray_correction(self, media, origin, direction, t_start, t_end):
-        """Radiance (c,) a method adds to a view ray after its march (none by default): a per-ray part of
-        the source that the march's samples do not resolve."""
+    def frame_correction(self, media, origin, directions, t_start, t_end, chunk):
+        """Radiance (rays, c) a method adds to a frame's view rays (directions (rays, 3), all from `origin`,
+        marched over [t_start, t_end]) after their march, or 0.0 where it adds none (the default): a per-ray
+        part of the source that the march's samples do not resolve. Outside the vmapped march, so that a
+        method can skip it for the whole frame (a `lax.cond`) where it is zero."""
         return 0.0
 
 
@@ -97,10 +99,10 @@ class SumOfSources(MultipleSource):
             total = total + part.ray_source(positions, direction, densities)
         return total
 
-    def ray_correction(self, media, origin, direction, t_start, t_end):
+    def frame_correction(self, media, origin, directions, t_start, t_end, chunk):
         total = 0.0
         for part in self.parts:
-            total = total + part.ray_correction(media, origin, direction, t_start, t_end)
+            total = total + part.frame_correction(media, origin, directions, t_start, t_end, chunk)
         return total
 
 

@@ -289,6 +289,7 @@ class SegmentedSource(MultipleSource):
     coefficients: jax.Array
     camera: jax.Array
     near_radius: jax.Array
+    camera_near: jax.Array
     forward_beta: jax.Array
     lights: tuple
     phase: object
@@ -341,6 +342,18 @@ class SegmentedSource(MultipleSource):
         values = jnp.repeat(values, stride, axis=0)[:n]
         return self.beta * densities[self.medium_index][0][:, None] * values
 
+    def frame_correction(self, media, origin, directions, t_start, t_end, chunk):
+        """`ray_correction` of every view ray, computed only when the camera is within `near_radius` of the
+        box (a frame-level `lax.cond`; else it is zero for every ray, and computing it cost a camera outside
+        the box 10% of its frame at 64×48)."""
+        shape = directions.shape[:1] + self.beta.shape
+
+        def compute():
+            return jax.lax.map(lambda ray: self.ray_correction(media, origin, *ray), (directions, t_start, t_end),
+                               batch_size=chunk)
+
+        return jax.lax.cond(self.camera_near, compute, lambda: jnp.zeros(shape, directions.dtype))
+
     def ray_correction(self, media, origin, direction, t_start, t_end):
         r"""Near the camera (within `near_radius` of it, in the fog) the direction to the camera turns across a
         fine cell, so there the diffuse orders are taken from the fine cell's harmonics (`coefficients`)
@@ -354,7 +367,7 @@ class SegmentedSource(MultipleSource):
         x, w = np.polynomial.legendre.leggauss(NEAR_CAMERA_NODES)
         basis = angular_basis(-direction)
         total = 0.0
-        for node, weight in zip(x, w):
+        for node, weight in zip(x.tolist(), w.tolist()):  # Python floats: weak types, the scene's dtype stays
             t = a + 0.5 * (node + 1.0) * length
             position = origin + t * direction
             (column,) = media[self.medium_index].columns_between(origin, direction, t)
@@ -578,8 +591,13 @@ def build_medium(index, medium, media, scene, options, orders) -> SegmentedSourc
                                  for light in scene.lights])
     table = jnp.concatenate([radiance[:, None, :], jnp.moveaxis(forward_factors, 0, 1)], axis=1)
     medium_spacing = (medium.box_max - medium.box_min) / cells
+    near_radius = NEAR_CAMERA_RADIUS_CELLS * jnp.max(medium_spacing)
+    # The camera's distance to the box (0 inside): beyond near_radius no view ray gets a correction.
+    outside = jnp.maximum(jnp.maximum(medium.box_min - scene.camera.position, scene.camera.position - medium.box_max),
+                          0.0)
+    camera_near = jnp.sqrt(jnp.sum(outside * outside)) < near_radius
     return SegmentedSource(table=table, coefficients=fine_total, camera=scene.camera.position,
-                           near_radius=NEAR_CAMERA_RADIUS_CELLS * jnp.max(medium_spacing), forward_beta=forward_beta,
+                           near_radius=near_radius, camera_near=camera_near, forward_beta=forward_beta,
                            lights=tuple(scene.lights),
                            phase=phase, box_min=medium.box_min, box_max=medium.box_max, beta=beta, cells=cells,
                            medium_index=index)

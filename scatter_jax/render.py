@@ -74,6 +74,10 @@ def _render_layers(scene: Scene, jitter_texture):
     rays = (directions.reshape(-1, 3), near.reshape(-1), far.reshape(-1), jitter.reshape(-1))
     chunk = options.chunk_rays or default_chunk_rays()
     radiance, transmittance, depth, background = jax.lax.map(one_ray, rays, batch_size=chunk)
+    if multiple is not None:
+        # Where the march ended: the far plane, the ground or a surface (`depth`), or its longest ray.
+        ends = jnp.minimum(jnp.minimum(rays[2], depth), rays[1] + MAX_RAY_LENGTH_M)
+        radiance = radiance + multiple.frame_correction(media, camera.position, rays[0], rays[1], ends, chunk)
     valid = valid.reshape(-1)
     radiance = jnp.where(valid[:, None], radiance, 0.0)
     background = jnp.where(valid[:, None], background, 0.0)
