@@ -255,15 +255,19 @@ class _Voxels:
 
 
 def _stencil(grid, neighbours):
-    """Integer offsets (M, 3) of the M nearest voxels (by centre distance in cells, the voxel itself
-    excluded), or None for all of them. Static (numpy): the grid and M are part of the compiled structure."""
+    """Integer offsets (M', 3) of the M nearest voxels (by centre distance in cells, the voxel itself
+    excluded), rounded up to whole shells of equal distance, so that the stencil keeps the grid's mirror
+    symmetries (`_convolution_operator` relies on them; 26 = the 6 + 12 + 8 voxels around a voxel); None for
+    all of them. Static (numpy): the grid and M are part of the compiled structure."""
     if neighbours <= 0 or neighbours >= grid ** 3 - 1:
         return None
     r = np.arange(-(grid - 1), grid)
     offsets = np.stack(np.meshgrid(r, r, r, indexing="ij"), axis=-1).reshape(-1, 3)
     offsets = offsets[np.any(offsets != 0, axis=1)]
-    order = np.lexsort((offsets[:, 2], offsets[:, 1], offsets[:, 0], np.sum(offsets ** 2, axis=1)))
-    return offsets[order[:neighbours]]
+    squared = np.sum(offsets ** 2, axis=1)
+    order = np.lexsort((offsets[:, 2], offsets[:, 1], offsets[:, 0], squared))
+    last_shell = squared[order[neighbours - 1]]
+    return offsets[order[squared[order] <= last_shell]]
 
 
 class SegmentedSource(MultipleSource):
@@ -486,20 +490,46 @@ def _gather_operator(voxels, sigma_s, sigma_t, extinction, p_k, chi_k, stencil):
     return apply
 
 
+def _axis_parities():
+    """(K, 3) of ±1: the sign `angular_basis`'s functions take when one axis is mirrored (each real spherical
+    harmonic is even or odd in x, y and z separately). Static."""
+    omega = np.array([0.36, 0.48, 0.8])  # a direction at which no basis function vanishes
+    directions = np.stack([omega] + [omega * np.where(np.arange(3) == axis, -1.0, 1.0) for axis in range(3)])
+    with jax.ensure_compile_time_eval():  # constants, also when called under jit
+        basis = np.asarray(angular_basis(jnp.asarray(directions)), np.float64)
+    return np.sign(basis[1:] / basis[0]).T.astype(np.int64)
+
+
+def _mirror_transform(offsets, frequencies, size, odd):
+    r"""The periodic DFT (size) along one axis of a kernel known on offsets 0..n−1 that is even or odd in
+    that axis: $\sum_{o=-(n-1)}^{n-1}K(o)e^{-2\pi i o\xi/size}$ = C·K (even) or −i·S·K (odd), with
+    C = w cos, S = w sin, w = 1 at o = 0 and 2 elsewhere; (frequencies, n), the −i left out."""
+    xi = np.arange(frequencies)[:, None]
+    o = np.arange(offsets)[None, :]
+    w = np.where(o == 0, 1.0, 2.0)
+    angle = 2.0 * np.pi * o * xi / size
+    return w * (np.sin(angle) if odd else np.cos(angle))
+
+
 def _convolution_operator(voxels, sigma_s, sigma_t, extinction, p_k, chi_k, stencil):
     r"""The same map as `_gather_operator` where it is a convolution: a homogeneous box (any light), whose pair
-    terms $\langle B_kB_{k'}\rangle\,\sigma_s T K$ depend on the offset $\mathbf x_i - \mathbf x_j$ alone. The
-    K(K + 1)/2 distinct kernels are tabulated once on the (2·grid − 1)³ offsets (zero at 0, and outside the
-    stencil when M is set) and applied by FFTs of size (2·grid)³ (zero-padded: a linear convolution); an
-    order then costs 2K·c FFTs instead of grid⁶ pair evaluations."""
+    terms $\langle B_kB_{k'}
+angle\,\sigma_s T K$ depend on the offset $\mathbf x_i - \mathbf x_j$ alone, applied
+    by FFTs of size (2·grid)³ (zero-padded: a linear convolution); an order then costs 2K·c FFTs instead of
+    grid⁶ pair evaluations.
+
+    The kernels' mirror symmetries make their transforms cheap: $T$ and $K$ depend on the distance alone and
+    each $B_kB_{k'}$ is even or odd in each axis (`_axis_parities`), so each kernel is tabulated on one octant
+    of offsets (grid³ of the (2·grid − 1)³) and transformed by separable cosine and sine sums
+    (`_mirror_transform`); its spectrum is real times $(-i)^{n}$, n the number of odd axes, whose parity is
+    that of l + l'. Ordering the basis by the parity of l, the spectral product is four real block products
+    (even–even, odd–odd real; even–odd, odd–even times −i), half the work of a complex one."""
     n = voxels.grid
     size = 2 * n
     dtype = sigma_s.dtype
-    # The periodic table's offsets directly: index i holds offset i (i < n) or i − 2n (i ≥ n; −n lies outside
-    # the support), so no padding or rolling is needed.
-    r = np.where(np.arange(size) < n, np.arange(size), np.arange(size) - size)
-    offsets = np.stack(np.meshgrid(r, r, r, indexing="ij"), axis=-1).reshape(-1, 3)  # (2n)³ × 3 cells
-    keep = np.any(offsets != 0, axis=-1) & np.all(np.abs(offsets) <= n - 1, axis=-1)
+    r = np.arange(n)
+    offsets = np.stack(np.meshgrid(r, r, r, indexing="ij"), axis=-1).reshape(-1, 3)  # the octant, n³ × 3 cells
+    keep = np.any(offsets != 0, axis=-1)
     if stencil is not None:
         allowed = {tuple(o) for o in np.asarray(stencil)}
         keep &= np.array([tuple(o) in allowed for o in offsets])
@@ -509,27 +539,56 @@ def _convolution_operator(voxels, sigma_s, sigma_t, extinction, p_k, chi_k, sten
     distance_safe = jnp.where(keep, distance, 1.0)
     weight = jnp.where(keep, ball_kernel(distance_safe, voxels.radius), 0.0)[..., None] * \
         jnp.exp(-(voxels.density[0] * distance_safe)[..., None] * extinction) * sigma_s[0]
-    products = direction_products(jnp.asarray(offsets, dtype), voxels.spacing)  # (P, K, K)
-    # The kernels are symmetric in (k, k'): transform the upper triangle only, with the transformed axes last
-    # (contiguous: the batched FFTs are several times faster so on the CPU).
+    products = direction_products(jnp.asarray(offsets, dtype), voxels.spacing)  # (n³, K, K)
+
+    # The basis ordered by the parity of l (even l first); the kernels are symmetric in (k, k'): the upper
+    # triangle is tabulated and transformed.
     size_k = products.shape[-1]
+    degree = np.concatenate([np.full(2 * l + 1, l) for l in range(SH_DEGREE + 1)])
+    order = np.concatenate([np.flatnonzero(degree % 2 == 0), np.flatnonzero(degree % 2 == 1)])
+    even = int(np.sum(degree % 2 == 0))
     upper_k, upper_k2 = np.triu_indices(size_k)
-    kernel = products[:, upper_k, upper_k2, None] * weight[:, None, :]  # (P, pairs, c)
-    kernel = jnp.transpose(kernel, (1, 2, 0)).reshape(kernel.shape[1:] + (size,) * 3)
-    pair_hat = jnp.fft.rfftn(kernel, axes=(-3, -2, -1))  # (pairs, c, …)
+    kernel = products[:, order[upper_k], order[upper_k2], None] * weight[:, None, :]  # (n³, pairs, c)
+    kernel = jnp.transpose(kernel, (1, 2, 0)).reshape(kernel.shape[1:] + (n,) * 3)
+    parity = _axis_parities()[order]
+    odd_axes = (parity[upper_k] * parity[upper_k2]) < 0  # (pairs, 3)
+    spectrum = kernel
+    for axis, frequencies in enumerate((size, size, n + 1)):  # the last axis as rfftn has it
+        cosine = jnp.asarray(_mirror_transform(n, frequencies, size, odd=False), dtype)
+        sine = jnp.asarray(_mirror_transform(n, frequencies, size, odd=True), dtype)
+        moved = jnp.moveaxis(spectrum, 2 + axis, -1)
+        picked = jnp.where(odd_axes[:, axis].reshape(-1, 1, 1, 1, 1), moved @ sine.T, moved @ cosine.T)
+        spectrum = jnp.moveaxis(picked, -1, 2 + axis)
+    # (−i)^n = ±1 (n even) or ±(−i) (n odd): the sign goes into the real spectrum, the −i into the product.
+    sign = np.where(np.sum(odd_axes, axis=-1) >= 2, -1.0, 1.0)
+    spectrum = spectrum * jnp.asarray(sign, dtype).reshape(-1, 1, 1, 1, 1)
     pair_index = np.zeros((size_k, size_k), np.int64)
     pair_index[upper_k, upper_k2] = np.arange(upper_k.size)
     pair_index[upper_k2, upper_k] = np.arange(upper_k.size)
+    # With H = [F_e; −i F_o] (F the field's spectrum, e/o its even-/odd-l rows), the product is R H on the
+    # even rows and −i R̃ H on the odd ones, R̃ = R with its odd–odd block negated: one real matrix (K, K)
+    # per frequency and channel, frequency-major (the layout in which XLA's CPU matrix products are fast).
+    odd_odd = np.arange(size_k) >= even
+    flip = np.where(odd_odd[:, None] & odd_odd[None, :], -1.0, 1.0)
+    matrix = jnp.moveaxis(spectrum, 0, -1)[..., pair_index] * jnp.asarray(flip, dtype)  # (c, 2n, 2n, n+1, K, K)
+    inverse = np.argsort(order)
     own = (sigma_s * voxels.radius * _phi(sigma_t * voxels.radius))[:, None, :] * chi_k[:, None]
 
     def apply(s):
-        field = jnp.moveaxis(s.reshape((n, n, n) + s.shape[1:]), (0, 1, 2), (-3, -2, -1))  # (k', c, n, n, n)
-        field = jnp.pad(field, [(0, 0)] * 2 + [(0, n)] * 3)
-        field_hat = jnp.fft.rfftn(field, axes=(-3, -2, -1))
-        # A broadcast sum, not an einsum: XLA's CPU batched small matrix products are 4× slower here.
-        gathered_hat = jnp.sum(pair_hat[pair_index] * field_hat[None], axis=1)
+        field = jnp.moveaxis(s[:, order].reshape((n, n, n) + s.shape[1:]), (0, 1, 2), (-3, -2, -1))
+        field = jnp.pad(field, [(0, 0)] * 2 + [(0, n)] * 3)  # (k', c, 2n, 2n, 2n)
+        field_hat = jnp.moveaxis(jnp.fft.rfftn(field, axes=(-3, -2, -1)), 0, -1)  # (c, …, K)
+        a, b = field_hat.real.astype(dtype), field_hat.imag.astype(dtype)
+        h_real = jnp.concatenate([a[..., :even], b[..., even:]], axis=-1)
+        h_imag = jnp.concatenate([b[..., :even], -a[..., even:]], axis=-1)
+        x = (matrix @ h_real[..., None])[..., 0]
+        y = (matrix @ h_imag[..., None])[..., 0]
+        # Odd rows times −i: −i(x + iy) = y − ix.
+        real = jnp.concatenate([x[..., :even], y[..., even:]], axis=-1)
+        imag = jnp.concatenate([y[..., :even], -x[..., even:]], axis=-1)
+        gathered_hat = jnp.moveaxis(jax.lax.complex(real, imag), -1, 0)
         gathered = jnp.fft.irfftn(gathered_hat, s=(size,) * 3, axes=(-3, -2, -1))[..., :n, :n, :n]
-        gathered = jnp.moveaxis(gathered, (-3, -2, -1), (0, 1, 2)).reshape(s.shape)
+        gathered = jnp.moveaxis(gathered, (-3, -2, -1), (0, 1, 2)).reshape(s.shape)[:, inverse]
         return p_k[:, None] * gathered.astype(s.dtype) + own * s
 
     return apply
