@@ -104,8 +104,9 @@ VIEW_UPSAMPLING = 4
 NEAR_CAMERA_RADIUS_CELLS = 3.0
 NEAR_CAMERA_NODES = 8
 # Reads of the table per view ray at least (`SegmentedSource.ray_source`): consecutive march samples beyond that
-# share one (a fine cell spans several samples at 128 and more).
-TABLE_READS_PER_RAY = 64
+# share one (a fine cell spans several samples at 128 and more). 32 (a read per fine cell across the box) moved
+# the path-tracer test boxes by ≤ 0.04 points from 64 and saved 7 ms of 64 at 64×48; 16 moved them by 0.7.
+TABLE_READS_PER_RAY = 32
 # The largest ratio of successive orders the geometric tail extrapolates with (albedo-1 fog converges slowly).
 MAX_TAIL_RATIO = 0.98
 # Points on a voxel-to-voxel segment that average a grid fog's density for its transmittance.
