@@ -97,12 +97,14 @@ GATHER_PAIRS = 1 << 16
 # Pair terms up to which the gather's geometry is computed once for all orders; above it, it is recomputed by
 # each order to bound memory.
 CACHED_PAIR_TERMS = 1 << 22
-# Fine cells per voxel and axis of the table the view march reads (nearest cell; see `SegmentedSource`).
-VIEW_UPSAMPLING = 4
+# Fine cells per voxel and axis of the table the view march reads (nearest cell; see `SegmentedSource`). 3 and 4
+# are as close to the path tracer (the test boxes within ±0.6 points); 3 builds 2.4× fewer cells.
+VIEW_UPSAMPLING = 3
 # The radius (fine cells) around the camera within which the view ray's own direction is used
-# (`SegmentedSource.ray_correction`), and the Gauss–Legendre nodes over it.
-NEAR_CAMERA_RADIUS_CELLS = 3.0
-NEAR_CAMERA_NODES = 8
+# (`SegmentedSource.ray_correction`), and the Gauss–Legendre nodes over it. The integrand steps from cell to
+# cell: at fewer than 2 nodes a cell the boxes seen from inside moved by up to 1.4 points.
+NEAR_CAMERA_RADIUS_CELLS = 2.0
+NEAR_CAMERA_NODES = 4
 # Reads of the table per view ray at least (`SegmentedSource.ray_source`): consecutive march samples beyond that
 # share one (a fine cell spans several samples at 128 and more). 32 (a read per fine cell across the box) moved
 # the path-tracer test boxes by ≤ 0.04 points from 64 and saved 7 ms of 64 at 64×48; 16 moved them by 0.7.
@@ -549,29 +551,36 @@ angle\,\sigma_s T K$ depend on the offset $\mathbf x_i - \mathbf x_j$ alone, app
     order = np.concatenate([np.flatnonzero(degree % 2 == 0), np.flatnonzero(degree % 2 == 1)])
     even = int(np.sum(degree % 2 == 0))
     upper_k, upper_k2 = np.triu_indices(size_k)
-    kernel = products[:, order[upper_k], order[upper_k2], None] * weight[:, None, :]  # (n³, pairs, c)
-    kernel = jnp.transpose(kernel, (1, 2, 0)).reshape(kernel.shape[1:] + (n,) * 3)
     parity = _axis_parities()[order]
     odd_axes = (parity[upper_k] * parity[upper_k2]) < 0  # (pairs, 3)
-    spectrum = kernel
-    for axis, frequencies in enumerate((size, size, n + 1)):  # the last axis as rfftn has it
-        cosine = jnp.asarray(_mirror_transform(n, frequencies, size, odd=False), dtype)
-        sine = jnp.asarray(_mirror_transform(n, frequencies, size, odd=True), dtype)
-        moved = jnp.moveaxis(spectrum, 2 + axis, -1)
-        picked = jnp.where(odd_axes[:, axis].reshape(-1, 1, 1, 1, 1), moved @ sine.T, moved @ cosine.T)
-        spectrum = jnp.moveaxis(picked, -1, 2 + axis)
-    # (−i)^n = ±1 (n even) or ±(−i) (n odd): the sign goes into the real spectrum, the −i into the product.
-    sign = np.where(np.sum(odd_axes, axis=-1) >= 2, -1.0, 1.0)
-    spectrum = spectrum * jnp.asarray(sign, dtype).reshape(-1, 1, 1, 1, 1)
+    # The pairs sorted by which axes they are odd in (8 classes): each class takes one transform per axis.
+    classes = odd_axes @ np.array([4, 2, 1])
+    sorted_pairs = np.argsort(classes, kind="stable")
+    upper_k, upper_k2, odd_axes, classes = (x[sorted_pairs] for x in (upper_k, upper_k2, odd_axes, classes))
+    kernel = products[:, order[upper_k], order[upper_k2], None] * weight[:, None, :]  # (n³, pairs, c)
+    kernel = jnp.transpose(kernel, (1, 2, 0)).reshape(kernel.shape[1:] + (n,) * 3)
+    parts = []
+    for kind in np.unique(classes):
+        members = np.flatnonzero(classes == kind)
+        part = kernel[members[0]:members[-1] + 1]
+        for axis, frequencies in enumerate((size, size, n + 1)):  # the last axis as rfftn has it
+            transform = jnp.asarray(_mirror_transform(n, frequencies, size, odd=bool(odd_axes[members[0], axis])),
+                                    dtype)
+            part = jnp.moveaxis(jnp.moveaxis(part, 2 + axis, -1) @ transform.T, -1, 2 + axis)
+        parts.append(part)
+    spectrum = jnp.concatenate(parts)
     pair_index = np.zeros((size_k, size_k), np.int64)
     pair_index[upper_k, upper_k2] = np.arange(upper_k.size)
     pair_index[upper_k2, upper_k] = np.arange(upper_k.size)
-    # With H = [F_e; −i F_o] (F the field's spectrum, e/o its even-/odd-l rows), the product is R H on the
-    # even rows and −i R̃ H on the odd ones, R̃ = R with its odd–odd block negated: one real matrix (K, K)
-    # per frequency and channel, frequency-major (the layout in which XLA's CPU matrix products are fast).
-    odd_odd = np.arange(size_k) >= even
-    flip = np.where(odd_odd[:, None] & odd_odd[None, :], -1.0, 1.0)
-    matrix = jnp.moveaxis(spectrum, 0, -1)[..., pair_index] * jnp.asarray(flip, dtype)  # (c, 2n, 2n, n+1, K, K)
+    # The spectrum is (−i)^m times this real one, m the number of odd axes: ±1 (m even) or ±(−i) (m odd). With
+    # H = [F_e; −i F_o] (F the field's spectrum, e/o its even-/odd-l rows) the product is R H on the even rows
+    # and −i R̃ H on the odd ones, R̃ = R with its odd–odd block negated: one real matrix (K, K) per frequency
+    # and channel, frequency-major (the layout in which XLA's CPU matrix products are fast). The signs of
+    # (−i)^m and of R̃ are folded into it.
+    odd_rows = np.arange(size_k) >= even
+    sign = np.where(np.sum(odd_axes, axis=-1) >= 2, -1.0, 1.0)[pair_index] * \
+        np.where(odd_rows[:, None] & odd_rows[None, :], -1.0, 1.0)
+    matrix = jnp.moveaxis(spectrum, 0, -1)[..., pair_index] * jnp.asarray(sign, dtype)  # (c, 2n, 2n, n+1, K, K)
     inverse = np.argsort(order)
     own = (sigma_s * voxels.radius * _phi(sigma_t * voxels.radius))[:, None, :] * chi_k[:, None]
 
