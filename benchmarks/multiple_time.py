@@ -2,8 +2,9 @@
 
 The issue's bound: no more than 3× the single-scattering time with 128 samples and supersample 2, measured at
 64×48 and 320×180. Scenes: the error report's box fog (100 m box, camera outside) at τ = 4, albedo 1,
-HG g = 0.8 (the thickest the bound covers: the most orders), lit by a directional light; and the same box
-lit by a point light (the pair-gather path). float32. Each configuration is rendered once to compile, then
+HG g = 0.8 (the thickest the bound covers: the most orders), lit by a directional light, seen from outside
+and from inside (camera at (0, −30, 5): every view ray then takes the near-camera correction); and the same
+box lit by a point light. float32. Each configuration is rendered once to compile, then
 `REPEATS` times interleaved with the others; the medians of the wall-clock time and of the process CPU time
 are reported (the machine is a loaded, shared 2-core Xeon: the CPU time is the steadier of the two). Also the
 time that order selection saves: the default (orders resolved from the scene) against a fixed 16 orders, and
@@ -24,13 +25,16 @@ import jax.numpy as jnp
 import scatter_jax as sj
 
 ROOT = Path(__file__).resolve().parents[1]
-REPEATS = 9
+REPEATS = 15
 POINT = {"kind": "point", "position": [30, -65, 20], "intensity": [3000, 3000, 3000], "range": 1000}
 
 
-def document(width, height, tau=4.0, albedo=1.0, g=0.8, lights=None):
+INSIDE = [0, -30, 5]
+
+
+def document(width, height, tau=4.0, albedo=1.0, g=0.8, lights=None, camera=(0, -120, 10)):
     sigma_t = tau / 100.0
-    return {"camera": {"position": [0, -120, 10], "look_at": [0, 0, 0], "fov_y_deg": 50, "width": width,
+    return {"camera": {"position": list(camera), "look_at": [0, 0, 0], "fov_y_deg": 50, "width": width,
                        "height": height},
             "media": [{"kind": "box_fog", "min": [-50, -50, -50], "max": [50, 50, 50], "beta": albedo * sigma_t,
                        "absorption": (1 - albedo) * sigma_t, "phase": {"kind": "hg", "g": g}}],
@@ -58,12 +62,15 @@ def main():
     results = {"repeats": REPEATS, "resolutions": {}}
     for width, height in ((64, 48), (320, 180)):
         directional = sj.load_scene(document(width, height), dtype=jnp.float32)
+        inside = sj.load_scene(document(width, height, camera=INSIDE), dtype=jnp.float32)
         point = sj.load_scene(document(width, height, lights=[POINT]), dtype=jnp.float32)
         thin = sj.load_scene(document(width, height, tau=0.01), dtype=jnp.float32)
         configurations = {
             "directional single": (directional, {"scattering": "single"}),
             "directional multiple": (directional, {}),
             "directional multiple, 16 orders": (directional, {"multiple": {"orders": 16}}),
+            "inside single": (inside, {"scattering": "single"}),
+            "inside multiple": (inside, {}),
             "point single": (point, {"scattering": "single"}),
             "point multiple": (point, {}),
             "thin single": (thin, {"scattering": "single"}),
@@ -72,11 +79,13 @@ def main():
         }
         times = measure(configurations)
         entry = {"times": times, "orders": {"directional": directional.options.multiple.resolved,
+                                            "inside": inside.options.multiple.resolved,
                                             "point": point.options.multiple.resolved,
                                             "thin": thin.options.multiple.resolved}}
         for kind in ("wall_s", "cpu_s"):
             entry[f"ratio_directional_{kind}"] = times["directional multiple"][kind] / \
                 times["directional single"][kind]
+            entry[f"ratio_inside_{kind}"] = times["inside multiple"][kind] / times["inside single"][kind]
             entry[f"ratio_point_{kind}"] = times["point multiple"][kind] / times["point single"][kind]
             entry[f"saved_by_order_choice_{kind}"] = times["directional multiple, 16 orders"][kind] - \
                 times["directional multiple"][kind]

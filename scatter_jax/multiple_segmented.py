@@ -58,7 +58,7 @@ to the camera turns across a cell, the harmonics are evaluated with the ray's ow
 (`_geometric_tail`, `render.multiple.tail`).
 
 **Cost and memory.** For a homogeneous box an order is a convolution (any light), applied by FFTs
-(`_convolution_operator`); grid fog uses a gather over N = grid³ receivers × N (or M) sources, chunked with
+(`_convolution_operator`; the kernels' mirror symmetries make their spectra real and cheap to tabulate); grid fog uses a gather over N = grid³ receivers × N (or M) sources, chunked with
 `lax.map` (`GATHER_PAIRS` pairs at once) and its geometry cached for all orders up to `CACHED_PAIR_TERMS`. The
 orders run in a Python loop (their number is static, `multiple.resolve_orders`). Everything is traced in β, g,
 ρ and the geometry: a fit compiles once. Grid fog: voxel densities are the averages of the trilinear profile
@@ -339,8 +339,8 @@ class SegmentedSource(MultipleSource):
         """The table read at every stride-th sample (the middle one of each group; stride = samples //
         `TABLE_READS_PER_RAY`, at least 1) and held over its group, times each sample's own density: samples
         closer than a fine cell read the same row anyway, and the reads, not the march, are what cost (XLA's
-        CPU gather; measured: 128 samples, 320×180, 2.70× single with every sample read, 2.44× with every
-        second)."""
+        CPU gather; measured at 128 samples: 320×180 2.70× single with every sample read, 2.44× with every
+        second; 64×48, 32 reads instead of 64 saved 7 ms of a 64 ms frame)."""
         n = positions.shape[0]
         stride = max(1, n // TABLE_READS_PER_RAY)
         groups = -(-n // stride)
