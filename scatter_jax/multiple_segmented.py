@@ -54,8 +54,9 @@ faces) and evaluated there toward the camera; the forward-peak factors F are com
 reads both at the nearest fine cell, for all of a ray's samples before its scan (see `march.march_ray`), and
 takes the phase at the ray's own scattering angle. Within a few fine cells of the camera, where the direction
 to the camera turns across a cell, the harmonics are evaluated with the ray's own direction instead
-(`SegmentedSource.ray_correction`). Orders beyond the last computed one are added as a geometric series
-(`_geometric_tail`, `render.multiple.tail`).
+(`SegmentedSource.ray_correction`: after the march, for the whole frame, and only where the camera is that
+close). Orders beyond the last computed one are added as a geometric series (`_geometric_tail`,
+`render.multiple.tail`).
 
 **Cost and memory.** For a homogeneous box an order is a convolution (any light), applied by FFTs
 (`_convolution_operator`; the kernels' mirror symmetries make their spectra real and cheap to tabulate); grid fog uses a gather over N = grid³ receivers × N (or M) sources, chunked with
@@ -282,9 +283,9 @@ class SegmentedSource(MultipleSource):
       cell's centre (with the view ray's δ-M factor); row 1 + i light i's forward-peak single-scattering factor
       $E(T'e^{f\beta\ell} - T)$ (`_forward_peak_factor`), which the march multiplies by the phase at the ray's
       own scattering angle;
-    - `coefficients` (m³, K, c): the harmonics themselves (with 1 − f), for `ray_correction`: within
-      `near_radius` of the camera the direction to the camera turns across a cell, so there the ray's own
-      direction is used.
+    - `near_harmonics` (K, c) and `near_gradient` (3, K, c): the harmonics (with 1 − f) at `near_point` (the
+      camera clamped into the box) and their gradient (m⁻¹), for `ray_correction`: within `near_radius` of
+      the camera the direction to the camera turns across a cell, so there the ray's own direction is used.
 
     Why so: with the cell centre's direction everywhere, HG g = 0.8 seen from inside the box was 5.6% off the
     path tracer, with each sample's own direction 2.4%; but gathering the K·c harmonics at every sample costs
@@ -293,7 +294,9 @@ class SegmentedSource(MultipleSource):
     """
 
     table: jax.Array
-    coefficients: jax.Array
+    near_point: jax.Array
+    near_harmonics: jax.Array
+    near_gradient: jax.Array
     camera: jax.Array
     near_radius: jax.Array
     camera_near: jax.Array
@@ -363,27 +366,35 @@ class SegmentedSource(MultipleSource):
 
     def ray_correction(self, media, origin, direction, t_start, t_end):
         r"""Near the camera (within `near_radius` of it, in the fog) the direction to the camera turns across a
-        fine cell, so there the diffuse orders are taken from the fine cell's harmonics (`coefficients`)
-        evaluated with the ray's own direction: $\int T\,\beta\rho\,(S_{near} - S_{table})\,dt$ over that
-        stretch of the ray by `NEAR_CAMERA_NODES` Gauss–Legendre nodes, added to the marched radiance. (Doing
-        it per march sample instead cost as much as the march itself: XLA's CPU loop.)"""
+        fine cell, so there the diffuse orders are evaluated with the ray's own direction: $\int T\,\beta\rho\,
+        (S_{near} - S_{table})\,dt$ over that stretch of the ray by `NEAR_CAMERA_NODES` Gauss–Legendre nodes,
+        added to the marched radiance. $S_{near}$ takes the harmonics from their linear expansion about the
+        camera (`near_harmonics`, `near_gradient`; the stretch is shorter than a voxel), contracted with the
+        ray's direction once per ray; $S_{table}$ is what the march read (the table's row 0). Reading the fine
+        cell's 16 harmonics at each node instead cost 2× this (XLA's CPU gathers) for the same result (the
+        test boxes seen from inside within 0.05 points); doing it per march sample cost as much as the march."""
         t_enter, t_exit = ray_box(origin, direction, self.box_min, self.box_max)
         a = jnp.maximum(jnp.maximum(t_enter, t_start), 0.0)
         b = jnp.minimum(jnp.minimum(t_exit, t_end), self.near_radius)
         length = jnp.maximum(b - a, 0.0)
         x, w = np.polynomial.legendre.leggauss(NEAR_CAMERA_NODES)
+        medium = media[self.medium_index]
         basis = angular_basis(-direction)
+        # The expansion evaluated toward the camera once per ray: S(x) = u₀ + Σ_a (x − x₀)_a u_a.
+        along = jnp.sum(basis[:, None] * self.near_harmonics, axis=0)  # (c,)
+        slopes = jnp.sum(basis[None, :, None] * self.near_gradient, axis=1)  # (3, c)
         total = 0.0
         for node, weight in zip(x.tolist(), w.tolist()):  # Python floats: weak types, the scene's dtype stays
             t = a + 0.5 * (node + 1.0) * length
             position = origin + t * direction
-            (column,) = media[self.medium_index].columns_between(origin, direction, t)
-            view_gain = jnp.exp(self.forward_beta * column)  # the view's δ-M factor (see `build_medium`)
-            index = self._index(position)
-            near = jnp.maximum(jnp.sum(basis[:, None] * self.coefficients[index], axis=0) * view_gain, 0.0)
-            table = jnp.maximum(self.table[index, 0], 0.0)
+            offset = position - self.near_point
+            (column,) = medium.columns_between(origin, direction, t)
+            gain = jnp.exp(self.forward_beta * column)  # the view's δ-M factor (see `build_medium`)
+            near = jnp.maximum((along + offset[0] * slopes[0] + offset[1] * slopes[1] + offset[2] * slopes[2]) *
+                               gain, 0.0)
+            table = jnp.maximum(self.table[self._index(position), 0], 0.0)
             transmittance = light_transmittance(media, origin, direction, t)
-            rho = media[self.medium_index].densities(position)[0]
+            rho = medium.densities(position)[0]
             total = total + 0.5 * weight * length * transmittance * self.beta * rho * (near - table)
         return total
 
@@ -406,6 +417,22 @@ def _upsample(values, grid, cells, dtype):
     out = jnp.einsum("bj,ajkq->abkq", weights, out)
     out = jnp.einsum("ck,abkq->abcq", weights, out)
     return out.reshape(-1, values.shape[-1])
+
+
+def _interpolate(values, grid, medium, points):
+    """`_upsample`'s interpolant (trilinear between the voxel centres, extrapolated linearly over the half voxel
+    at the faces) of cell-centred `values` (grid³, q) at `points` (P, 3) in the box: (P, q)."""
+    f = (points - medium.box_min) / ((medium.box_max - medium.box_min) / grid) - 0.5  # voxel-index units
+    lower = jnp.clip(jnp.floor(f), 0, grid - 2)
+    w = f - lower
+    lower = lower.astype(jnp.int32)
+    values = values.reshape((grid,) * 3 + values.shape[-1:])
+    out = 0.0
+    for corner in np.ndindex(2, 2, 2):
+        weight = jnp.prod(jnp.where(np.array(corner, bool), w, 1.0 - w), axis=-1)
+        index = lower + jnp.asarray(corner, jnp.int32)
+        out = out + weight[:, None] * values[index[:, 0], index[:, 1], index[:, 2]]
+    return out
 
 
 def _light_order_one(voxels, media, light, p_k, medium, forward_beta):
@@ -665,7 +692,17 @@ def build_medium(index, medium, media, scene, options, orders) -> SegmentedSourc
     outside = jnp.maximum(jnp.maximum(medium.box_min - scene.camera.position, scene.camera.position - medium.box_max),
                           0.0)
     camera_near = jnp.sqrt(jnp.sum(outside * outside)) < near_radius
-    return SegmentedSource(table=table, coefficients=fine_total, camera=scene.camera.position,
+    # The harmonics' linear expansion about the camera (clamped into the box) for `ray_correction`: the
+    # interpolant of the voxels' total and its central differences over a fine cell.
+    near_point = jnp.clip(scene.camera.position, medium.box_min, medium.box_max)
+    step = jnp.max(medium_spacing)
+    probes = near_point + jnp.concatenate([jnp.zeros((1, 3), dtype), step * jnp.eye(3, dtype=dtype),
+                                           -step * jnp.eye(3, dtype=dtype)])
+    probed = _interpolate(total.reshape(total.shape[0], -1), options.grid, medium, probes).reshape(
+        (7,) + total.shape[1:]) * (1.0 - forward)
+    near_gradient = (probed[1:4] - probed[4:7]) / (2.0 * step)
+    return SegmentedSource(table=table, near_point=near_point, near_harmonics=probed[0], near_gradient=near_gradient,
+                           camera=scene.camera.position,
                            near_radius=near_radius, camera_near=camera_near, forward_beta=forward_beta,
                            lights=tuple(scene.lights),
                            phase=phase, box_min=medium.box_min, box_max=medium.box_max, beta=beta, cells=cells,

@@ -384,3 +384,43 @@ def test_grid_fog_of_constant_density_equals_box_fog():
     single = np.asarray(scatter_jax.render(box, samples=32, scattering="single"))
     assert np.max(np.abs(a - single)) > 0.1 * np.max(single)
     np.testing.assert_allclose(b, a, rtol=1e-9)
+
+
+def test_interpolate_is_the_upsampling_interpolant():
+    """`_interpolate` (the near-camera expansion's source) is `_upsample`'s interpolant: equal at the fine
+    centres, extrapolation over the half voxel at the faces included."""
+    scene = scatter_jax.load_scene(box_doc(0.03), dtype=jnp.float64)
+    medium = scene.media[0]
+    grid, cells = 5, 15
+    values = jnp.asarray(np.random.default_rng(3).normal(size=(grid ** 3, 4)))
+    fine = ms._fine_centres(medium, cells)
+    np.testing.assert_allclose(ms._interpolate(values, grid, medium, fine), ms._upsample(values, grid, cells,
+                                                                                      jnp.float64), rtol=1e-12,
+                               atol=1e-12)
+
+
+@pytest.mark.parametrize("camera", ["inside", "outside"])
+def test_frame_correction_is_each_rays_correction_and_skipped_far_from_the_box(camera):
+    """The frame-level correction equals every ray's own `ray_correction` (inside the box, where it is not
+    zero), and is skipped (the `lax.cond`'s other branch) where the camera is farther than `near_radius` from
+    the box, where every ray's correction is zero anyway."""
+    scene = scatter_jax.load_scene(box_doc(0.03, 0.0, {"kind": "hg", "g": 0.8}, camera), dtype=jnp.float64)
+
+    @eqx.filter_jit
+    def both(scene):
+        media = tuple(m.prepare() for m in scene.media)
+        source = multiple.prepare_multiple(scene, media)
+        directions, near, far, _ = scene.camera.rays(1)
+        directions, near, far = directions.reshape(-1, 3), near.reshape(-1), jnp.minimum(far.reshape(-1), 1e4)
+        origin = scene.camera.position
+        frame = source.frame_correction(media, origin, directions, near, far, 7)
+        each = jax.vmap(lambda d, a, b: source.ray_correction(media, origin, d, a, b))(directions, near, far)
+        return frame, each, source.camera_near
+
+    frame, each, camera_near = both(scene)
+    assert bool(camera_near) == (camera == "inside")
+    np.testing.assert_allclose(frame, each, rtol=1e-12, atol=0.0)
+    if camera == "inside":
+        assert float(jnp.max(jnp.abs(each))) > 0.0
+    else:
+        assert float(jnp.max(jnp.abs(each))) == 0.0
