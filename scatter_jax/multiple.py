@@ -5,7 +5,9 @@ $S_{ms}(\mathbf x, \boldsymbol\omega) = \sum_c \beta_c\rho_c(\mathbf x)\int p_c\
 v ≥ 2 of the paper's Eq. 7–9 — which the ray then integrates exactly as the single-scattering source.
 
 A method is built once per frame from the scene's traced numbers (before the rays are marched: its tables are
-constants of the march) and answers one question per march sample, `source(position, direction, densities)`.
+constants of the march) and answers one question per march sample, `source(position, direction, densities)`
+(all of a ray's samples at once: `ray_source`); a method may add a per-ray part after the march for the whole
+frame (`frame_correction`, called by the render with every view ray).
 Which method serves which medium, its grid and its number of orders are static: they are decided when the scene
 is loaded, so a fit or an MCMC run that varies β, g, ρ compiles once.
 
