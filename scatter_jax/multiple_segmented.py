@@ -297,7 +297,6 @@ class SegmentedSource(MultipleSource):
     near_point: jax.Array
     near_harmonics: jax.Array
     near_gradient: jax.Array
-    camera: jax.Array
     near_radius: jax.Array
     camera_near: jax.Array
     forward_beta: jax.Array
@@ -543,8 +542,7 @@ def _mirror_transform(offsets, frequencies, size, odd):
 
 def _convolution_operator(voxels, sigma_s, sigma_t, extinction, p_k, chi_k, stencil):
     r"""The same map as `_gather_operator` where it is a convolution: a homogeneous box (any light), whose pair
-    terms $\langle B_kB_{k'}
-angle\,\sigma_s T K$ depend on the offset $\mathbf x_i - \mathbf x_j$ alone, applied
+    terms $\langle B_kB_{k'}\rangle\,\sigma_s T K$ depend on the offset $\mathbf x_i - \mathbf x_j$ alone, applied
     by FFTs of size (2·grid)³ (zero-padded: a linear convolution); an order then costs 2K·c FFTs instead of
     grid⁶ pair evaluations.
 
@@ -552,8 +550,9 @@ angle\,\sigma_s T K$ depend on the offset $\mathbf x_i - \mathbf x_j$ alone, app
     each $B_kB_{k'}$ is even or odd in each axis (`_axis_parities`), so each kernel is tabulated on one octant
     of offsets (grid³ of the (2·grid − 1)³) and transformed by separable cosine and sine sums
     (`_mirror_transform`); its spectrum is real times $(-i)^{n}$, n the number of odd axes, whose parity is
-    that of l + l'. Ordering the basis by the parity of l, the spectral product is four real block products
-    (even–even, odd–odd real; even–odd, odd–even times −i), half the work of a complex one."""
+    that of l + l'. Ordering the basis by the parity of l, the spectral product is one real K×K matrix per
+    frequency and channel applied to the field's real and imaginary parts (the −i moved onto the odd-l rows
+    and columns), half the work of a complex product."""
     n = voxels.grid
     size = 2 * n
     dtype = sigma_s.dtype
@@ -688,13 +687,13 @@ def build_medium(index, medium, media, scene, options, orders) -> SegmentedSourc
     table = jnp.concatenate([radiance[:, None, :], jnp.moveaxis(forward_factors, 0, 1)], axis=1)
     medium_spacing = (medium.box_max - medium.box_min) / cells
     near_radius = NEAR_CAMERA_RADIUS_CELLS * jnp.max(medium_spacing)
-    # The camera's distance to the box (0 inside): beyond near_radius no view ray gets a correction.
-    outside = jnp.maximum(jnp.maximum(medium.box_min - scene.camera.position, scene.camera.position - medium.box_max),
-                          0.0)
-    camera_near = jnp.sqrt(jnp.sum(outside * outside)) < near_radius
-    # The harmonics' linear expansion about the camera (clamped into the box) for `ray_correction`: the
-    # interpolant of the voxels' total and its central differences over a fine cell.
+    # The camera clamped into the box: the camera's distance to the box is its distance to that point (0
+    # inside); beyond near_radius no view ray gets a correction.
     near_point = jnp.clip(scene.camera.position, medium.box_min, medium.box_max)
+    outside = scene.camera.position - near_point
+    camera_near = jnp.sqrt(jnp.sum(outside * outside)) < near_radius
+    # The harmonics' linear expansion about that point for `ray_correction`: the interpolant of the voxels'
+    # total and its central differences over a fine cell.
     step = jnp.max(medium_spacing)
     probes = near_point + jnp.concatenate([jnp.zeros((1, 3), dtype), step * jnp.eye(3, dtype=dtype),
                                            -step * jnp.eye(3, dtype=dtype)])
@@ -702,7 +701,6 @@ def build_medium(index, medium, media, scene, options, orders) -> SegmentedSourc
         (7,) + total.shape[1:]) * (1.0 - forward)
     near_gradient = (probed[1:4] - probed[4:7]) / (2.0 * step)
     return SegmentedSource(table=table, near_point=near_point, near_harmonics=probed[0], near_gradient=near_gradient,
-                           camera=scene.camera.position,
                            near_radius=near_radius, camera_near=camera_near, forward_beta=forward_beta,
                            lights=tuple(scene.lights),
                            phase=phase, box_min=medium.box_min, box_max=medium.box_max, beta=beta, cells=cells,

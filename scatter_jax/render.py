@@ -74,9 +74,9 @@ def _render_layers(scene: Scene, jitter_texture):
     rays = (directions.reshape(-1, 3), near.reshape(-1), far.reshape(-1), jitter.reshape(-1))
     chunk = options.chunk_rays or default_chunk_rays()
     radiance, transmittance, depth, background = jax.lax.map(one_ray, rays, batch_size=chunk)
+    # Where each march ended: the far plane, the ground or a surface (`depth`), or its longest ray.
+    ends = jnp.minimum(jnp.minimum(rays[2], depth), rays[1] + MAX_RAY_LENGTH_M)
     if multiple is not None:
-        # Where the march ended: the far plane, the ground or a surface (`depth`), or its longest ray.
-        ends = jnp.minimum(jnp.minimum(rays[2], depth), rays[1] + MAX_RAY_LENGTH_M)
         radiance = radiance + multiple.frame_correction(media, camera.position, rays[0], rays[1], ends, chunk)
     valid = valid.reshape(-1)
     radiance = jnp.where(valid[:, None], radiance, 0.0)
@@ -90,9 +90,8 @@ def _render_layers(scene: Scene, jitter_texture):
     transmittance = transmittance.reshape(height, width, subsamples, channels).mean(axis=(2, 3))
     modulation = None
     if options.blur_sigma_px > 0 and options.blur_light_sigma > 0:
-        # The light guide of each ray up to where its march ended (ground, geometry, far plane), averaged
-        # over the pixel like the radiance it demodulates.
-        ends = jnp.minimum(jnp.minimum(far.reshape(-1), depth), near.reshape(-1) + MAX_RAY_LENGTH_M)
+        # The light guide of each ray up to where its march ended, averaged over the pixel like the radiance
+        # it demodulates.
         modulation = jax.lax.map(
             lambda ray: light_guide(media, scene.lights, camera.position, *ray),
             (directions.reshape(-1, 3), near.reshape(-1), ends), batch_size=chunk)
