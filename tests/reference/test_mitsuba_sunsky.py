@@ -125,6 +125,19 @@ def test_horizon_and_below():
     assert np.all(np.asarray(hw.radiance(jnp.asarray(dirs), jnp.asarray(sun), 3.0, 0.3)) == 0.0)
 
 
+# Mitsuba's spectral `eval` interpolates channels floor(n) and floor(n) + 1, n = (λ − 320 nm) / 40 nm, and reads
+# both even at λ = 720 nm (n = 10), where channel 11 lies past its 11-channel tables: that out-of-bounds read is
+# weighted by 0, but 0 · NaN = NaN when the memory there holds a NaN or an inf (85 of 3000 fresh emitters gave a
+# non-finite value at 720 nm on our machine, none at 720 − 1e-3 nm; CI failed on it). So the last wavelength is queried a hair inside the table, where
+# Mitsuba's value is 2.5e-5 of the way from channel 10 back to channel 9: a change far below TOLERANCE.
+LAST_WAVELENGTH_INSET_NM = 1e-3
+
+
+def _mitsuba_query_wavelength(channel: int) -> float:
+    wavelength = float(hw.WAVELENGTHS_NM[channel])
+    return wavelength - LAST_WAVELENGTH_INSET_NM if channel == len(hw.WAVELENGTHS_NM) - 1 else wavelength
+
+
 @pytest.mark.parametrize("turbidity, albedo, sun_elevation", [(2.0, 0.0, 5.0), (4.5, 0.3, 30.0), (8.0, 0.3, 70.0)])
 def test_spectral_matches_mitsuba_scalar_spectral(turbidity, albedo, sun_elevation):
     """`spectral_radiance` against `scalar_spectral` at the table wavelengths: the same, scale 1 (no Y norm).
@@ -148,8 +161,8 @@ def test_spectral_matches_mitsuba_scalar_spectral(turbidity, albedo, sun_elevati
         for i, d in enumerate(dirs):
             si.wi = mi.Vector3f(*(-d))
             for group in groups:
-                wavelengths = [float(hw.WAVELENGTHS_NM[j]) for j in group]
-                wavelengths += [wavelengths[-1]] * (4 - len(wavelengths))
+                wavelengths = [_mitsuba_query_wavelength(j) for j in group]
+                wavelengths += [wavelengths[0]] * (4 - len(wavelengths))  # padding inside the table
                 si.wavelengths = mi.Spectrum(wavelengths)
                 theirs[i, group] = np.array(emitter.eval(si))[: len(group)]
     finally:
