@@ -100,9 +100,9 @@ class Section:
         if self.dtype is None:
             return
         info = np.finfo(np.dtype(self.dtype))
-        if abs(value) > info.max:
+        if abs(value) > float(info.max):  # a Python float: comparing with the np.float32 would cast to it
             raise self.error(key, f"{value:g} exceeds {info.dtype}'s range (render in float64)")
-        if strictly_positive and 0 < value < info.tiny:
+        if strictly_positive and 0 < value < float(info.tiny):
             raise self.error(key, f"{value:g} is below {info.dtype}'s smallest normal number")
 
     def vector3(self, key, default=REQUIRED, nonzero=False):
