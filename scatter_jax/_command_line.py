@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import warnings
 
 from ._schema import SceneError
 
@@ -17,8 +18,15 @@ class ArgumentParser(argparse.ArgumentParser):
         raise SceneError(f"{self.prog}: {message}")
 
 
+def _one_line_warning(message, category, filename, lineno, file=None, line=None):
+    print(f"warning: {message}", file=sys.stderr if file is None else file)
+
+
 def run_main(run, argv=None) -> None:
-    """Call `run(argv)` and exit with its status; bad input exits 2 with one line, an interrupt 130."""
+    """Call `run(argv)` and exit with its status; bad input exits 2 with one line, an interrupt 130; a warning
+    (e.g. a scene asking for what it cannot get) is one line on stderr."""
+    shown = warnings.showwarning
+    warnings.showwarning = _one_line_warning
     try:
         code = run(argv)
     except SceneError as e:
@@ -30,4 +38,6 @@ def run_main(run, argv=None) -> None:
     except KeyboardInterrupt:
         print("interrupted: nothing written", file=sys.stderr)
         code = 130
+    finally:
+        warnings.showwarning = shown
     sys.exit(code)

@@ -108,6 +108,16 @@ class SumOfSources(MultipleSource):
         return total
 
 
+def unserved_lights(media, lights) -> list[tuple[int, int]]:
+    """(medium index, light index) of the positional lights whose multiple scattering no method computes in
+    a height fog: the altitude table (`multiple_lut`) is lit by directional lights only, and the segmented
+    method serves bounded fog. (In the earth atmosphere a light's range holds too little air to matter.)"""
+    from .media import HeightFog
+
+    return [(i, k) for i, medium in enumerate(media) if isinstance(medium, HeightFog)
+            for k, light in enumerate(lights) if light.positional]
+
+
 def prepare_multiple(scene, media) -> MultipleSource | None:
     """The multiple-scattering source of a scene (None under single scattering or where no medium needs one).
 

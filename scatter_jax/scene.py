@@ -12,6 +12,7 @@ import hashlib
 import json
 import math
 import os
+import warnings
 import dataclasses
 from dataclasses import dataclass, replace
 
@@ -28,7 +29,7 @@ from .geometry import Box, Ground, Heightfield
 from .lights import SUN_IRRADIANCE_RGB, DirectionalLight, PointLight, SpotLight
 from .grid_fog import GridFog
 from .media import BoxFog, EarthAtmosphere, HeightFog
-from .multiple import MULTIPLE_METHODS, MultipleOptions, resolve_orders
+from .multiple import MULTIPLE_METHODS, MultipleOptions, resolve_orders, unserved_lights
 from .shadows import DEFAULT_RESOLUTION as DEFAULT_SHADOW_MAP_RESOLUTION, shadow_casters
 from .sky import HosekWilkieSky, spectral_resampling
 from .phase import (CORNETTE_SHANKS_G_RANGE, HG_G_RANGE, CornetteShanksPhase, HenyeyGreensteinPhase,
@@ -397,6 +398,15 @@ _MEDIUM_PARSERS = {"box_fog": _box_fog, "grid_fog": _grid_fog, "height_fog": _he
                    "earth_atmosphere": _earth_atmosphere}
 
 
+def _warn_unserved_lights(media, lights):
+    """A warning for each positional light whose multiple scattering in a height fog is left out."""
+    for i, k in unserved_lights(media, lights):
+        kind = "spot" if isinstance(lights[k], SpotLight) else "point"
+        warnings.warn(f"render.scattering: lights[{k}] ({kind}) adds no multiple scattering "
+                      f"in media[{i}] (height_fog), only single: no method computes a point or spot light's there "
+                      f"(docs/multiple_scattering.md, Limits)", stacklevel=4)
+
+
 def parse_scene(document: dict, dtype=jnp.float32, base_dir=None) -> Scene:
     """Validate a scene document and build the `Scene` (raises `SceneError` naming the key path).
 
@@ -446,6 +456,8 @@ def parse_scene(document: dict, dtype=jnp.float32, base_dir=None) -> Scene:
     composite = None if composite_section is None else \
         parse_composite(composite_section, lights, camera, clock, dtype)
     root.finish()
+    if options.scattering == "multiple":  # said once the scene is known to load
+        _warn_unserved_lights(media, lights)
     to_rgb = None if wavelengths is None else jnp.asarray(spectral.spectral_to_linear_srgb(wavelengths), dtype)
     return Scene(camera=camera, media=tuple(media), lights=tuple(lights), options=options,
                  channels_to_rgb=to_rgb, sky=sky, document=root.normalised, geometry=geometry,
@@ -504,4 +516,6 @@ def with_render_options(scene: Scene, **overrides) -> Scene:
             options = replace(options, multiple=loaded)
         else:
             options = replace(options, multiple=resolve_orders(options.multiple, scene.media))
+        if scene.options.scattering != "multiple":
+            _warn_unserved_lights(scene.media, scene.lights)
     return dataclasses.replace(scene, options=options)

@@ -376,3 +376,64 @@ def test_orders_one_builds_nothing_and_orders_two_drops_the_series():
     full, second = table(media, 0), table(media, 2)
     assert np.all(np.asarray(full[..., 0, :]) >= np.asarray(second[..., 0, :]))
     assert np.any(np.asarray(full[..., 0, :]) > 1.001 * np.asarray(second[..., 0, :]))
+
+
+def _street_document(width=8, height=6):
+    """The Fig. 10 street (height fog, spot lights) with multiple scattering, small, without its buildings."""
+    from conftest import scene_document
+
+    doc = scene_document("fig10_street")
+    doc.pop("geometry")
+    doc["lights"] = doc["lights"][:2]
+    doc["camera"].update(width=width, height=height)
+    doc["render"] = {"scattering": "multiple", "samples": 8}
+    return doc
+
+
+def test_positional_lights_in_height_fog_warn_that_they_add_no_multiple_scattering():
+    """No method computes a point or spot light's multiple scattering in a height fog: loading such a scene
+    with `"multiple"` says so, once per light, naming the light and the medium; a box fog's does not."""
+    import warnings
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        scene = scatter_jax.load_scene(_street_document())
+    messages = [str(w.message) for w in caught if "multiple scattering" in str(w.message)]
+    assert len(messages) == 2
+    assert messages[0].startswith("render.scattering: lights[0] (spot) adds no multiple scattering in media[0] "
+                                  "(height_fog)")
+    assert messages[1].startswith("render.scattering: lights[1] (spot)")
+    # Switching an already loaded single-scattering scene to "multiple" says it too.
+    doc = _street_document()
+    doc["render"]["scattering"] = "single"
+    single = scatter_jax.load_scene(doc)
+    from scatter_jax.scene import with_render_options
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        with_render_options(single, scattering="multiple")
+        with_render_options(scene, samples=16)  # already multiple: said at load
+    assert sum("multiple scattering" in str(w.message) for w in caught) == 2
+    from conftest import scene_document
+
+    box = scene_document("fig7b_point")
+    box["render"] = {"scattering": "multiple", "samples": 8}
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        scatter_jax.load_scene(box)
+    assert not [w for w in caught if "multiple scattering" in str(w.message)]
+
+
+def test_cli_prints_the_warning_as_one_line(capsys, monkeypatch, tmp_path):
+    from scatter_jax import cli
+
+    (tmp_path / "street.json").write_text(json.dumps(_street_document(4, 3)))
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(SystemExit) as exit_info:
+        cli.main(["street.json", "-o", "street.exr"])
+    _, err = capsys.readouterr()
+    assert exit_info.value.code == 0
+    lines = [line for line in err.splitlines() if "multiple scattering" in line]
+    assert len(lines) == 2 and all(line.startswith("warning: render.scattering: lights[") for line in lines)
+    assert "UserWarning" not in err and "Traceback" not in err
+    assert (tmp_path / "street.exr").exists()
