@@ -69,10 +69,13 @@ def _light_source(media, densities, light, position, direction, directional_weig
     return irradiance * transmittance * scattered
 
 
-def _segment_boundaries(media, lights, origin, direction, t_near, t_end, samples, clip_to_media=True):
-    """Sorted boundaries of all media's and positional lights' segments: ((K + P)·(samples + 1),).
+def _segment_boundaries(media, lights, origin, direction, t_near, t_end, samples, clip_to_media=True,
+                        extra_intervals=()):
+    """Sorted boundaries of all media's and positional lights' segments: ((K + P + E)·(samples + 1),).
 
-    Each point or spot light's chord is split equiangularly as seen from the light.
+    Each point or spot light's chord is split equiangularly as seen from the light; each of
+    `extra_intervals` ((t0, t1) pairs: where a multiple-scattering source lives that neither a medium's nor a
+    light's interval covers finely, `multiple.MultipleSource.view_intervals`) evenly.
 
     `clip_to_media=False` marches every medium over the whole near–far range instead (the paper's baseline
     before its interval reduction, sec. III.C; for benchmarks).
@@ -102,6 +105,10 @@ def _segment_boundaries(media, lights, origin, direction, t_near, t_end, samples
             t0 = jnp.minimum(jnp.maximum(t0, t_near), t_end)
             t1 = jnp.minimum(jnp.maximum(t1, t0), t_end)
             pieces.append(equiangular_fractions(origin, direction, light.centre(), t0, t1, fractions))
+    for t0, t1 in extra_intervals:
+        t0 = jnp.minimum(jnp.maximum(t0, t_near), t_end)
+        t1 = jnp.minimum(jnp.maximum(t1, t0), t_end)
+        pieces.append(t0 + (t1 - t0) * fractions)
     if len(pieces) == 1:
         return pieces[0]
     return jnp.sort(jnp.concatenate(pieces))
@@ -133,7 +140,9 @@ def march_ray(media, lights, origin, direction, t_near, t_far, jitter, samples, 
     if geometry:
         t_surface, surface_normal, surface_albedo = first_hit(geometry, origin, direction)
     t_end = jnp.minimum(jnp.minimum(jnp.minimum(t_far, t_ground), t_surface), t_near + MAX_RAY_LENGTH_M)
-    boundaries = _segment_boundaries(media, lights, origin, direction, t_near, t_end, samples, clip_to_media)
+    extra = () if multiple is None else multiple.view_intervals(origin, direction)
+    boundaries = _segment_boundaries(media, lights, origin, direction, t_near, t_end, samples, clip_to_media,
+                                     extra)
 
     # The phase of each (light, medium component) is constant along the ray for directional lights.
     weights = []

@@ -12,7 +12,7 @@ Which method serves which medium, its grid and its number of orders are static: 
 is loaded, so a fit or an MCMC run that varies β, g, ρ compiles once.
 
 - `"segmented"`: the paper's sec. III.B, voxels of averaged density gathering order v − 1 from their neighbours
-  (`multiple_segmented`).
+  (`multiple_segmented`); also, on a box around each one's reach, the point and spot lights in a height fog.
 - `"lut"`: Hillaire 2020's isotropic multiple-scattering table with the geometric series 1/(1 − f_ms)
   (`multiple_lut`).
 """
@@ -59,6 +59,9 @@ class MultipleOptions:
     # Per medium (the scene's order), the highest order `orders: 0` resolved to when the scene was loaded
     # (`resolve_orders`); empty before that. Not a scene key.
     resolved: tuple = ()
+    # Per medium, per light: the same for the segmented method's regions of unbounded fog lit by a
+    # positional light (`multiple_segmented.region_box`); 1 where none is built. Not a scene key.
+    resolved_regions: tuple = ()
 
 
 class MultipleSource(eqx.Module):
@@ -75,6 +78,12 @@ class MultipleSource(eqx.Module):
         """`source` at all of one view ray's samples at once: positions (n, 3), densities the media's density
         tuples with a leading axis n; (n, c). A method may do per-ray work once here."""
         return jax.vmap(lambda x, rho: self.source(x, direction, rho))(positions, densities)
+
+    def view_intervals(self, origin, direction) -> tuple:
+        """(t0, t1) stretches of a view ray that the march must sample (as finely as a medium) because the
+        source lives there and no medium's or light's interval covers it finely: () by default (a bounded
+        medium's interval is its own); a region of an unbounded fog returns its box's."""
+        return ()
 
     def frame_correction(self, media, origin, directions, t_start, t_end, chunk):
         """Radiance (rays, c) a method adds to a frame's view rays (directions (rays, 3), all from `origin`,
@@ -101,6 +110,9 @@ class SumOfSources(MultipleSource):
             total = total + part.ray_source(positions, direction, densities)
         return total
 
+    def view_intervals(self, origin, direction):
+        return tuple(interval for part in self.parts for interval in part.view_intervals(origin, direction))
+
     def frame_correction(self, media, origin, directions, t_start, t_end, chunk):
         total = 0.0
         for part in self.parts:
@@ -108,14 +120,17 @@ class SumOfSources(MultipleSource):
         return total
 
 
-def unserved_lights(media, lights) -> list[tuple[int, int]]:
-    """(medium index, light index) of the positional lights whose multiple scattering no method computes in
-    a height fog: the altitude table (`multiple_lut`) is lit by directional lights only, and the segmented
-    method serves bounded fog. (In the earth atmosphere a light's range holds too little air to matter.)"""
-    from .media import HeightFog
+def unserved_lights(media, lights, options: MultipleOptions) -> list[tuple[int, int]]:
+    """(medium index, light index) of the positional lights whose multiple scattering in a height fog is left
+    out: the altitude table (`multiple_lut`) is lit by directional lights only, so with `method: "lut"` no
+    region (`multiple_segmented.region_box`) computes it. (In the earth atmosphere a light's range holds too
+    little air to matter.)"""
+    from .multiple_segmented import serves_region
 
-    return [(i, k) for i, medium in enumerate(media) if isinstance(medium, HeightFog)
-            for k, light in enumerate(lights) if light.positional]
+    if options.method == "segmented":
+        return []
+    return [(i, k) for i, medium in enumerate(media) for k, light in enumerate(lights)
+            if serves_region(medium, light)]
 
 
 def prepare_multiple(scene, media) -> MultipleSource | None:
@@ -151,21 +166,37 @@ def order_ratio(medium) -> float | None:
     4V/S$ the box's mean chord (a cube of side s: 2s/3). Grid fog uses its mean density. An estimate: higher
     orders, concentrated deeper in the box, escape less, so their true ratio is somewhat larger.
     """
-    from .multiple_segmented import bounded, delta_m_phase
+    from .multiple_segmented import FogRegion, bounded
 
+    if isinstance(medium, FogRegion):
+        size = np.asarray(medium.box_max, float) - np.asarray(medium.box_min, float)
+        if np.any(size <= 0.0):
+            return 0.0
+        # Its mean density over heights through the box's middle (a height fog varies in z alone).
+        fractions = np.stack([np.full(16, 0.5), np.full(16, 0.5), (np.arange(16) + 0.5) / 16], axis=-1)
+        points = np.asarray(medium.box_min, float) + fractions * size
+        rho = float(np.mean(np.asarray(medium.profile(jnp.asarray(points, medium.box_min.dtype)), float)))
+        return _box_ratio(medium, rho, size)
     if not bounded(medium):
         return None
+    rho = float(np.asarray(medium.rho))
+    density = getattr(medium, "density", None)
+    if density is not None:
+        rho *= float(np.mean(np.asarray(density, float)))
+    size = np.asarray(medium.box_max, float) - np.asarray(medium.box_min, float)
+    return _box_ratio(medium, rho, size)
+
+
+def _box_ratio(medium, rho, size) -> float:
+    """`order_ratio` for a box of sides `size` (m) of the medium's phase and coefficients at density `rho`."""
+    from .multiple_segmented import delta_m_phase
+
     ((beta, absorption, phase),) = medium.components()
     # The segmented method's orders are those of the δ-M scaled medium (σ_s' = (1 − f)σ_s): fewer for a
     # forward-peaked phase, whose forward fraction f goes on unscattered.
     forward = float(delta_m_phase(phase, jnp.float32)[2])
     beta = np.asarray(beta, float) * (1.0 - forward)
     extinction = beta + np.asarray(absorption, float)
-    rho = float(np.asarray(medium.rho))
-    density = getattr(medium, "density", None)
-    if density is not None:
-        rho *= float(np.mean(np.asarray(density, float)))
-    size = np.asarray(medium.box_max, float) - np.asarray(medium.box_min, float)
     volume = float(np.prod(size))
     area = 2.0 * float(size[0] * size[1] + size[1] * size[2] + size[0] * size[2])
     chord = 4.0 * volume / area
@@ -186,11 +217,12 @@ def orders_for_ratio(q: float, tolerance: float) -> int:
     return MAX_RESOLVED_ORDERS
 
 
-def resolve_orders(options: MultipleOptions, media) -> MultipleOptions:
+def resolve_orders(options: MultipleOptions, media, lights=(), geometry=()) -> MultipleOptions:
     """`options` with `resolved` set, one highest order per medium: `orders` itself where it is given (> 0),
     else chosen from the medium's optical thickness and albedo (`order_ratio`, `orders_for_ratio`); 1 (no
     multiple scattering built) where the medium is optically thin. Media the segmented method does not serve
-    get `orders` (0: their method decides).
+    get `orders` (0: their method decides). `resolved_regions` the same for each positional light's region of
+    a height fog (from `lights` and the ground in `geometry`, which bound the region).
 
     Called when the scene is loaded (`scene.parse_scene`, `scene.with_render_options`), from the media's
     values then: the result is static, so a fit or an MCMC run that varies β, g, ρ never recompiles — and a
@@ -210,7 +242,33 @@ def resolve_orders(options: MultipleOptions, media) -> MultipleOptions:
                 resolved.append(DEFAULT_TRACED_ORDERS)
                 continue
         resolved.append(options.orders if q is None else orders_for_ratio(q, options.tolerance))
-    return dataclasses.replace(options, resolved=tuple(resolved))
+    return dataclasses.replace(options, resolved=tuple(resolved),
+                               resolved_regions=_resolve_regions(options, media, lights, geometry))
+
+
+def _resolve_regions(options, media, lights, geometry) -> tuple:
+    """`resolved_regions` (see `MultipleOptions`): per medium and light, the orders of its region."""
+    from .multiple_segmented import FogRegion, region_box, serves_region
+
+    table = []
+    for medium in media:
+        row = []
+        for light in lights:
+            if options.method != "segmented" or not serves_region(medium, light):
+                row.append(1)
+                continue
+            try:
+                region = FogRegion(medium, *region_box(medium, light, geometry))
+                q = order_ratio(region)
+            except (jax.errors.ConcretizationTypeError, jax.errors.TracerArrayConversionError):
+                row.append(options.orders if options.orders > 0 else DEFAULT_TRACED_ORDERS)
+                continue
+            if q <= 0.0:
+                row.append(1)  # the reach lies outside the fog
+            else:
+                row.append(options.orders if options.orders > 0 else orders_for_ratio(q, options.tolerance))
+        table.append(tuple(row))
+    return tuple(table)
 
 
 # Orders for a bounded medium whose values cannot be looked at (a scene loaded under a trace).
@@ -221,6 +279,14 @@ def _bounded(medium) -> bool:
     from .multiple_segmented import bounded
 
     return bounded(medium)
+
+
+def region_orders(options: MultipleOptions, index: int, light_index: int) -> int:
+    """The highest order to build for the region of medium `index` lit by light `light_index`: the resolved
+    one, else as `medium_orders`."""
+    if index < len(options.resolved_regions) and light_index < len(options.resolved_regions[index]):
+        return options.resolved_regions[index][light_index]
+    return options.orders if options.orders > 0 else DEFAULT_TRACED_ORDERS
 
 
 def medium_orders(options: MultipleOptions, index: int) -> int:

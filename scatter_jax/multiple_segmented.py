@@ -67,6 +67,11 @@ orders run in a Python loop (their number is static, `multiple.resolve_orders`).
 points on the segment (nearest voxel); box fog's is exact. Light exchanged between different media (a fog box
 inside the atmosphere) is not modelled: each bounded medium scatters its own light (the other media still
 attenuate the light reaching it).
+
+**Point and spot lights in a height fog** (which the altitude table of `multiple_lut` cannot hold): each gets a
+region, a box around its reach in which this method runs on the fog's own densities (`FogRegion`,
+`region_box`); the view march samples the box as finely as a medium (`SegmentedSource.view_intervals`) and
+reads the region's table at `REGION_READS_PER_RAY` points across it.
 """
 
 from __future__ import annotations
@@ -121,6 +126,79 @@ def bounded(medium) -> bool:
     from .grid_fog import GridFog
 
     return isinstance(medium, (BoxFog, GridFog))
+
+
+# --------------------------------------------------------------------------- positional lights in height fog
+# A point or spot light lights an unbounded fog (a height fog) only within its range; the altitude table of
+# `multiple_lut`, which holds the directional lights' multiple scattering there, cannot hold a light that is
+# not the same at every x, y. So the light's multiple scattering is computed by this method on a box around
+# its reach (a `FogRegion`): its range grown by `REGION_MARGIN` of the range on every side (light scattered
+# more than once spreads beyond the range), cut at the fog's top and at a ground plane under the light. The
+# fog's density varies in the box, so the voxels' densities are its averages and an order is a gather
+# (`_gather_operator`), as for grid fog; order 1 is averaged over `REGION_SUBVOXEL`³ points of each voxel, the
+# voxels being as wide as the lamp's cone. Light scattered more than once beyond the box is left out, and
+# the voxels are coarse near the lamp: against the path tracer (benchmarks/positional_height_fog.py,
+# benchmarks/results/positional_height_fog.md) the Fig. 10 street's fog around one lamp is 6% dark in the image
+# mean and 4.6% off in relative RMSE (single scattering: 29%, 18.7%), a fog of 0.06 m⁻¹ around a point light of
+# range 10 m 13% dark and 9.8% off (single: 69%, 53.5%). Its sweep: margins of 0.25–5 ranges (wider boxes have
+# coarser voxels; 1 range is the best compromise of the two scenes), a 12³ grid (within 0.03 of the mean at
+# 9–12× the cost), order 1 at the voxel centres only (the street 17% dark). A light whose `range` is far
+# beyond where its light matters gets a wide region of coarse voxels.
+REGION_MARGIN = 1.0
+REGION_SUBVOXEL = 4
+REGION_READS_PER_RAY = 64
+
+
+def serves_region(medium, light) -> bool:
+    """Whether this method adds `light`'s multiple scattering in the unbounded `medium` on a region."""
+    from .media import HeightFog
+
+    return isinstance(medium, HeightFog) and light.positional
+
+
+def region_box(medium, light, geometry=()):
+    """(box_min, box_max) (m) of the region of height fog `medium` lit by positional `light` (see above):
+    empty (box_min ≥ box_max on z) where the reach lies wholly above the fog's top or under the ground."""
+    from .geometry import Ground
+
+    reach = light.range_m * (1.0 + REGION_MARGIN)
+    box_min = light.position - reach
+    box_max = light.position + reach
+    top = jnp.minimum(box_max[2], medium.top_m)
+    bottom = box_min[2]
+    for surface in geometry:
+        if isinstance(surface, Ground):
+            # Light below the ground never reaches the fog the camera sees above it (and vice versa).
+            below = surface.height_m <= light.position[2]
+            bottom = jnp.where(below, jnp.maximum(bottom, surface.height_m), bottom)
+            top = jnp.where(below, top, jnp.minimum(top, surface.height_m))
+    return box_min.at[2].set(bottom), box_max.at[2].set(top)
+
+
+class FogRegion:
+    """An unbounded fog seen over a box (`region_box`), with the interface of the bounded media that
+    `build_medium` uses: `box_min`, `box_max`, `rho` (1: the density is the fog's own, ρ included),
+    `profile(points)` (density at points (..., 3)), `components()`, and the fog's own columns."""
+
+    def __init__(self, medium, box_min, box_max):
+        self.medium = medium
+        self.box_min = box_min
+        self.box_max = box_max
+        self.rho = jnp.ones((), box_min.dtype)
+
+    def components(self):
+        return self.medium.components()
+
+    def profile(self, points):
+        flat = points.reshape(-1, 3)
+        (density,) = jax.vmap(self.medium.densities)(flat)
+        return density.reshape(points.shape[:-1])
+
+    def columns_between(self, position, direction, distance):
+        return self.medium.columns_between(position, direction, distance)
+
+    def columns_toward(self, position, direction):
+        return self.medium.columns_toward(position, direction)
 
 
 def legendre(mu, degree):
@@ -229,7 +307,7 @@ class _Voxels:
         self.radius = (3.0 * self.volume / (4.0 * math.pi)) ** (1.0 / 3.0)
         from .grid_fog import GridFog
 
-        self.heterogeneous = isinstance(medium, GridFog)
+        self.heterogeneous = isinstance(medium, (GridFog, FogRegion))
         if self.heterogeneous:
             # The voxel average of the trilinear profile by 2³ Gauss points (exact where a voxel lies in one
             # cell of the node grid).
@@ -307,6 +385,12 @@ class SegmentedSource(MultipleSource):
     beta: jax.Array
     cells: int
     medium_index: int
+    # True for a `FogRegion`: the fog goes on beyond the box, where this source is 0 (a bounded medium's
+    # density is 0 there anyway, and the table is read clamped to its edge cells).
+    confined: bool = False
+
+    def _inside(self, position):
+        return jnp.all((position >= self.box_min) & (position <= self.box_max), axis=-1)
 
     def _cell(self, position):
         m = self.cells
@@ -334,21 +418,55 @@ class SegmentedSource(MultipleSource):
             value = value + phases[i] * row[1 + i]
         return value
 
+    def view_intervals(self, origin, direction):
+        """A region's box (`confined`): the fog's own interval on the ray may be kilometres long, its samples
+        too sparse for the box's source."""
+        if not self.confined:
+            return ()
+        return (ray_box(origin, direction, self.box_min, self.box_max),)
+
     def source(self, position, direction, densities):
-        return self.beta * densities[self.medium_index][0] * self._value(position, -direction)
+        value = self._value(position, -direction)
+        if self.confined:
+            value = jnp.where(self._inside(position), value, 0.0)
+        return self.beta * densities[self.medium_index][0] * value
 
     def ray_source(self, positions, direction, densities):
         """The table read at every stride-th sample (the middle one of each group; stride = samples //
         `TABLE_READS_PER_RAY`, at least 1) and held over its group, times each sample's own density: samples
         closer than a fine cell read the same row anyway, and the reads, not the march, are what cost (XLA's
         CPU gather; measured at 128 samples: 320×180 2.70× single with every sample read, 2.44× with every
-        second; 64×48, 32 reads instead of 64 saved 7 ms of a 64 ms frame)."""
+        second; 64×48, 32 reads instead of 64 saved 7 ms of a 64 ms frame).
+
+        A region (`confined`) reads the table at `REGION_READS_PER_RAY` points evenly across its box on the
+        ray instead, and each sample takes the read at its own place (and the phase at its own scattering
+        angle): the ray's samples are mostly the fog's and the lights' (kilometres of fog, a lamp's cone), so
+        a group of consecutive samples may span much of the box, and near a lamp the table changes from one
+        fine cell to the next."""
+        if self.confined:
+            return self._region_ray_source(positions, direction, densities)
         n = positions.shape[0]
         stride = max(1, n // TABLE_READS_PER_RAY)
         groups = -(-n // stride)
         middle = np.minimum(np.arange(groups) * stride + stride // 2, n - 1)
         values = jax.vmap(lambda x: self._value(x, -direction))(positions[middle])
         values = jnp.repeat(values, stride, axis=0)[:n]
+        return self.beta * densities[self.medium_index][0][:, None] * values
+
+    def _region_ray_source(self, positions, direction, densities):
+        reads = REGION_READS_PER_RAY
+        start = positions[0]
+        t_enter, t_exit = ray_box(start, direction, self.box_min, self.box_max)
+        length = jnp.maximum(t_exit - t_enter, 0.0)
+        at = t_enter + (jnp.arange(reads, dtype=positions.dtype) + 0.5) / reads * length
+        rows = self.table[jax.vmap(self._index)(start + at[:, None] * direction)]  # (reads, 1 + lights, c)
+        t = (positions - start) @ direction
+        index = jnp.clip(jnp.floor((t - t_enter) / jnp.where(length > 0, length, 1.0) * reads), 0, reads - 1)
+        held = rows[index.astype(jnp.int32)]  # (n, 1 + lights, c)
+        # The phase at each sample's own scattering angle: near a lamp it turns faster than the reads go.
+        phases = jax.vmap(lambda x: self._phases(x, -direction))(positions)  # (n, lights)
+        values = jnp.maximum(held[:, 0], 0.0) + jnp.sum(phases[:, :, None] * held[:, 1:], axis=1)
+        values = jnp.where(self._inside(positions)[:, None], values, 0.0)
         return self.beta * densities[self.medium_index][0][:, None] * values
 
     def frame_correction(self, media, origin, directions, t_start, t_end, chunk):
@@ -437,11 +555,21 @@ def _interpolate(values, grid, medium, points):
 def _light_order_one(voxels, media, light, p_k, medium, forward_beta):
     r"""Order 1 at the voxel centres for one light: coefficients (N, K, c) of
     $E\,T'\,p'(\boldsymbol\omega\cdot\mathbf a)$, a the light's propagation direction at the voxel, T' its
-    transmittance with this medium's extinction δ-M scaled (`_scaled_light`)."""
-    irradiance, _, scaled, propagation = jax.vmap(
-        lambda x: _scaled_light(x, media, light, medium, forward_beta))(voxels.centres)
-    # p'(ω·a) = Σ_k p'_k B_k(ω) B_k(a) (the addition theorem).
-    return (irradiance * scaled)[:, None, :] * (p_k * angular_basis(propagation))[:, :, None]
+    transmittance with this medium's extinction δ-M scaled (`_scaled_light`); for a `FogRegion` their mean
+    over `REGION_SUBVOXEL`³ points of the voxel (its edge cuts the voxels)."""
+    n_sub = REGION_SUBVOXEL if isinstance(medium, FogRegion) else 1
+    if n_sub == 1:
+        irradiance, _, scaled, propagation = jax.vmap(
+            lambda x: _scaled_light(x, media, light, medium, forward_beta))(voxels.centres)
+        # p'(ω·a) = Σ_k p'_k B_k(ω) B_k(a) (the addition theorem).
+        return (irradiance * scaled)[:, None, :] * (p_k * angular_basis(propagation))[:, :, None]
+    f = (np.arange(n_sub) + 0.5) / n_sub - 0.5
+    sub = np.stack(np.meshgrid(f, f, f, indexing="ij"), axis=-1).reshape(-1, 3)
+    points = voxels.centres[:, None, :] + jnp.asarray(sub, voxels.spacing.dtype) * voxels.spacing
+    irradiance, _, scaled, propagation = jax.vmap(jax.vmap(
+        lambda x: _scaled_light(x, media, light, medium, forward_beta)))(points)
+    coeff = (irradiance * scaled)[:, :, None, :] * (p_k * angular_basis(propagation))[:, :, :, None]
+    return jnp.mean(coeff, axis=1)
 
 
 def _offset_products(voxels):
@@ -643,8 +771,10 @@ def delta_m_phase(phase, dtype):
     return basis_weights(p_t), basis_weights(chi_t), forward
 
 
-def build_medium(index, medium, media, scene, options, orders) -> SegmentedSource:
-    """The segmented source of one bounded medium with `orders` orders (≥ 2) of scattering (module docstring)."""
+def build_medium(index, medium, media, scene, options, orders, lights=None) -> SegmentedSource:
+    """The segmented source of one bounded medium (or `FogRegion`) with `orders` orders (≥ 2) of scattering
+    (module docstring), lit by `lights` (default: all the scene's)."""
+    lights = tuple(scene.lights) if lights is None else tuple(lights)
     ((beta, absorption, phase),) = medium.components()
     dtype = beta.dtype
     voxels = _Voxels(medium, options.grid)
@@ -669,7 +799,7 @@ def build_medium(index, medium, media, scene, options, orders) -> SegmentedSourc
     (column,) = jax.vmap(medium.columns_between)(fine, toward_camera, camera_distance)
     view_gain = jnp.exp(forward_beta[None, :] * column[:, None])  # (m³, c)
     total = 0.0
-    for light in scene.lights:
+    for light in lights:
         s = _light_order_one(voxels, media, light, p_k, medium, forward_beta)
         previous = None
         for _ in range(orders - 1):
@@ -683,7 +813,7 @@ def build_medium(index, medium, media, scene, options, orders) -> SegmentedSourc
     fine_total = fine_total * (1.0 - forward)
     radiance = jnp.sum(angular_basis(toward_camera)[:, :, None] * fine_total, axis=1) * view_gain
     forward_factors = jnp.stack([_forward_peak_factor(fine, view_gain, media, light, medium, forward_beta)
-                                 for light in scene.lights])
+                                 for light in lights])
     table = jnp.concatenate([radiance[:, None, :], jnp.moveaxis(forward_factors, 0, 1)], axis=1)
     medium_spacing = (medium.box_max - medium.box_min) / cells
     near_radius = NEAR_CAMERA_RADIUS_CELLS * jnp.max(medium_spacing)
@@ -702,7 +832,7 @@ def build_medium(index, medium, media, scene, options, orders) -> SegmentedSourc
     near_gradient = (probed[1:4] - probed[4:7]) / (2.0 * step)
     return SegmentedSource(table=table, near_point=near_point, near_harmonics=probed[0], near_gradient=near_gradient,
                            near_radius=near_radius, camera_near=camera_near, forward_beta=forward_beta,
-                           lights=tuple(scene.lights),
+                           lights=lights, confined=isinstance(medium, FogRegion),
                            phase=phase, box_min=medium.box_min, box_max=medium.box_max, beta=beta, cells=cells,
                            medium_index=index)
 
@@ -752,8 +882,9 @@ def _geometric_tail(last, previous, sigma_s):
 
 def build(scene, media, options) -> list:
     """The sources this method contributes for the scene's media (a list of multiple.MultipleSource): one per
-    bounded medium whose resolved number of orders is at least 2 (`multiple.resolve_orders`)."""
-    from .multiple import medium_orders
+    bounded medium, and one per point or spot light in a height fog (its region), whose resolved number of
+    orders is at least 2 (`multiple.resolve_orders`)."""
+    from .multiple import medium_orders, region_orders
 
     if options.method != "segmented":
         return []
@@ -765,4 +896,13 @@ def build(scene, media, options) -> list:
         if orders < 2:
             continue
         sources.append(build_medium(index, medium, media, scene, options, orders))
+    for index, medium in enumerate(media):
+        for light_index, light in enumerate(scene.lights):
+            if not serves_region(medium, light):
+                continue
+            orders = region_orders(options, index, light_index)
+            if orders < 2:
+                continue
+            region = FogRegion(medium, *region_box(medium, light, scene.geometry))
+            sources.append(build_medium(index, region, media, scene, options, orders, lights=(light,)))
     return sources

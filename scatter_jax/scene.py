@@ -398,13 +398,13 @@ _MEDIUM_PARSERS = {"box_fog": _box_fog, "grid_fog": _grid_fog, "height_fog": _he
                    "earth_atmosphere": _earth_atmosphere}
 
 
-def _warn_unserved_lights(media, lights):
+def _warn_unserved_lights(media, lights, options):
     """A warning for each positional light whose multiple scattering in a height fog is left out."""
-    for i, k in unserved_lights(media, lights):
+    for i, k in unserved_lights(media, lights, options):
         kind = "spot" if isinstance(lights[k], SpotLight) else "point"
-        warnings.warn(f"render.scattering: lights[{k}] ({kind}) adds no multiple scattering "
-                      f"in media[{i}] (height_fog), only single: no method computes a point or spot light's there "
-                      f"(docs/multiple_scattering.md, Limits)", stacklevel=4)
+        warnings.warn(f"render.multiple.method: lights[{k}] ({kind}) adds no multiple scattering in media[{i}] "
+                      f"(height_fog) with {options.method!r}, only single: the \"segmented\" method computes it "
+                      f"(docs/multiple_scattering.md)", stacklevel=4)
 
 
 def parse_scene(document: dict, dtype=jnp.float32, base_dir=None) -> Scene:
@@ -429,11 +429,6 @@ def parse_scene(document: dict, dtype=jnp.float32, base_dir=None) -> Scene:
         s.finish()
     if sum(isinstance(m, EarthAtmosphere) for m in media) > 1:
         raise SceneError("media: at most one earth_atmosphere per scene")
-    # `render.multiple.orders: 0` becomes a static number per medium, from the media's values now (only
-    # under multiple scattering: a single-scattering render's compiled structure does not depend on values).
-    if options.scattering == "multiple":
-        options = replace(options, multiple=resolve_orders(options.multiple, media))
-
     # A `time` section sets the sun (the first directional light's to_light) before the lights are read.
     time_section = root.section("time", None, nullable=True)
     clock = None if time_section is None else solar.parse_time_section(time_section)
@@ -447,6 +442,11 @@ def parse_scene(document: dict, dtype=jnp.float32, base_dir=None) -> Scene:
         resolutions.append(resolution)
         lights.append(_light(s, ch))
     geometry = tuple(_surface(s, ch) for s in root.items("geometry", []))
+    # `render.multiple.orders: 0` becomes a static number per medium (and per positional light in a height
+    # fog, `multiple_segmented.region_box`), from the scene's values now (only under multiple scattering: a
+    # single-scattering render's compiled structure does not depend on values).
+    if options.scattering == "multiple":
+        options = replace(options, multiple=resolve_orders(options.multiple, media, lights, geometry))
     # A resolution of 0 turns the light's shadows off: no map, no lookups, surfaces unshadowed from it.
     casters = tuple(shadow_casters(light, geometry) if resolution else ()
                     for light, resolution in zip(lights, resolutions))
@@ -457,7 +457,7 @@ def parse_scene(document: dict, dtype=jnp.float32, base_dir=None) -> Scene:
         parse_composite(composite_section, lights, camera, clock, dtype)
     root.finish()
     if options.scattering == "multiple":  # said once the scene is known to load
-        _warn_unserved_lights(media, lights)
+        _warn_unserved_lights(media, lights, options.multiple)
     to_rgb = None if wavelengths is None else jnp.asarray(spectral.spectral_to_linear_srgb(wavelengths), dtype)
     return Scene(camera=camera, media=tuple(media), lights=tuple(lights), options=options,
                  channels_to_rgb=to_rgb, sky=sky, document=root.normalised, geometry=geometry,
@@ -510,12 +510,14 @@ def with_render_options(scene: Scene, **overrides) -> Scene:
     if options.scattering == "multiple":
         loaded = scene.options.multiple
         if (scene.options.scattering == "multiple"
-                and replace(options.multiple, resolved=loaded.resolved) == loaded):
+                and replace(options.multiple, resolved=loaded.resolved,
+                            resolved_regions=loaded.resolved_regions) == loaded):
             # The same multiple-scattering options: keep the orders chosen at load time, so that a fit
             # calling render(scene_with_new_beta, samples=...) does not re-choose them and recompile.
             options = replace(options, multiple=loaded)
         else:
-            options = replace(options, multiple=resolve_orders(options.multiple, scene.media))
-        if scene.options.scattering != "multiple":
-            _warn_unserved_lights(scene.media, scene.lights)
+            options = replace(options, multiple=resolve_orders(options.multiple, scene.media, scene.lights,
+                                                               scene.geometry))
+        if scene.options.scattering != "multiple" or options.multiple.method != loaded.method:
+            _warn_unserved_lights(scene.media, scene.lights, options.multiple)
     return dataclasses.replace(scene, options=options)

@@ -378,7 +378,7 @@ def test_orders_one_builds_nothing_and_orders_two_drops_the_series():
     assert np.any(np.asarray(full[..., 0, :]) > 1.001 * np.asarray(second[..., 0, :]))
 
 
-def _street_document(width=8, height=6):
+def _street_document(width=8, height=6, method="lut"):
     """The Fig. 10 street (height fog, spot lights) with multiple scattering, small, without its buildings."""
     from conftest import scene_document
 
@@ -386,42 +386,43 @@ def _street_document(width=8, height=6):
     doc.pop("geometry")
     doc["lights"] = doc["lights"][:2]
     doc["camera"].update(width=width, height=height)
-    doc["render"] = {"scattering": "multiple", "samples": 8}
+    doc["render"] = {"scattering": "multiple", "samples": 8, "multiple": {"method": method}}
     return doc
 
 
-def test_positional_lights_in_height_fog_warn_that_they_add_no_multiple_scattering():
-    """No method computes a point or spot light's multiple scattering in a height fog: loading such a scene
-    with `"multiple"` says so, once per light, naming the light and the medium; a box fog's does not."""
+def test_positional_lights_in_height_fog_under_the_lut_method_warn():
+    """The altitude table holds no point or spot light's multiple scattering (the segmented method's regions
+    do, `multiple_segmented.region_box`): loading such a scene with `method: "lut"` says so, once per light,
+    naming the light and the medium; the default method, and a box fog's lights, do not."""
     import warnings
 
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        scene = scatter_jax.load_scene(_street_document())
-    messages = [str(w.message) for w in caught if "multiple scattering" in str(w.message)]
-    assert len(messages) == 2
-    assert messages[0].startswith("render.scattering: lights[0] (spot) adds no multiple scattering in media[0] "
-                                  "(height_fog)")
-    assert messages[1].startswith("render.scattering: lights[1] (spot)")
-    # Switching an already loaded single-scattering scene to "multiple" says it too.
-    doc = _street_document()
-    doc["render"]["scattering"] = "single"
-    single = scatter_jax.load_scene(doc)
     from scatter_jax.scene import with_render_options
 
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        with_render_options(single, scattering="multiple")
-        with_render_options(scene, samples=16)  # already multiple: said at load
-    assert sum("multiple scattering" in str(w.message) for w in caught) == 2
+    def said(load):
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            result = load()
+        return result, [str(w.message) for w in caught if "multiple scattering" in str(w.message)]
+
+    scene, messages = said(lambda: scatter_jax.load_scene(_street_document()))
+    assert len(messages) == 2
+    assert messages[0].startswith("render.multiple.method: lights[0] (spot) adds no multiple scattering in "
+                                  "media[0] (height_fog) with 'lut'")
+    assert messages[1].startswith("render.multiple.method: lights[1] (spot)")
+    assert said(lambda: with_render_options(scene, samples=16))[1] == []  # said at load already
+    segmented, messages = said(lambda: scatter_jax.load_scene(_street_document(method="segmented")))
+    assert messages == [] and all(orders >= 2 for orders in segmented.options.multiple.resolved_regions[0])
+    # Switching a loaded scene to "multiple" with the table says it too; to the default method not.
+    doc = _street_document(method="segmented")
+    doc["render"]["scattering"] = "single"
+    single = scatter_jax.load_scene(doc)
+    assert len(said(lambda: with_render_options(single, scattering="multiple", multiple={"method": "lut"}))[1]) == 2
+    assert said(lambda: with_render_options(single, scattering="multiple"))[1] == []
     from conftest import scene_document
 
     box = scene_document("fig7b_point")
-    box["render"] = {"scattering": "multiple", "samples": 8}
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        scatter_jax.load_scene(box)
-    assert not [w for w in caught if "multiple scattering" in str(w.message)]
+    box["render"] = {"scattering": "multiple", "samples": 8, "multiple": {"method": "lut"}}
+    assert said(lambda: scatter_jax.load_scene(box))[1] == []
 
 
 def test_cli_prints_the_warning_as_one_line(capsys, monkeypatch, tmp_path):
@@ -434,6 +435,6 @@ def test_cli_prints_the_warning_as_one_line(capsys, monkeypatch, tmp_path):
     _, err = capsys.readouterr()
     assert exit_info.value.code == 0
     lines = [line for line in err.splitlines() if "multiple scattering" in line]
-    assert len(lines) == 2 and all(line.startswith("warning: render.scattering: lights[") for line in lines)
+    assert len(lines) == 2 and all(line.startswith("warning: render.multiple.method: lights[") for line in lines)
     assert "UserWarning" not in err and "Traceback" not in err
     assert (tmp_path / "street.exr").exists()

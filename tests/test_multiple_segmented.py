@@ -424,3 +424,126 @@ def test_frame_correction_is_each_rays_correction_and_skipped_far_from_the_box(c
         assert float(jnp.max(jnp.abs(each))) > 0.0
     else:
         assert float(jnp.max(jnp.abs(each))) == 0.0
+
+
+# ------------------------------------------------------------------ point and spot lights in a height fog
+
+def _height_fog_doc(light, camera_position, look_at, scale_height=30.0, beta=0.02, width=6, height=4,
+                    samples=32, orders=0, geometry=None):
+    doc = {"camera": {"position": camera_position, "look_at": look_at, "fov_y_deg": 60, "width": width,
+                      "height": height},
+           "media": [{"kind": "height_fog", "beta": beta, "absorption": 0.1 * beta, "rho": 1.0, "base": 0.0,
+                      "scale_height": scale_height, "top": 80.0, "phase": {"kind": "hg", "g": 0.5}}],
+           "lights": [light],
+           "render": {"samples": samples, "scattering": "multiple", "multiple": {"orders": orders, "grid": 6}}}
+    if geometry is not None:
+        doc["geometry"] = geometry
+    return doc
+
+
+LAMP = {"kind": "spot", "position": [0.0, 0.0, 7.0], "direction": [0.15, 0.0, -1.0], "half_angle_deg": 40,
+        "range": 9.0, "intensity": [900.0, 700.0, 420.0]}
+
+
+def test_region_box_is_the_reach_cut_at_the_fog_top_and_the_ground():
+    scene = scatter_jax.load_scene(_height_fog_doc(LAMP, [0, -12, 2], [0, 0, 3],
+                                                   geometry=[{"kind": "ground", "height": 1.0}]),
+                                   dtype=jnp.float64)
+    low, high = ms.region_box(scene.media[0], scene.lights[0], scene.geometry)
+    reach = 9.0 * (1.0 + ms.REGION_MARGIN)
+    np.testing.assert_allclose(low, [-reach, -reach, 1.0])
+    np.testing.assert_allclose(high, [reach, reach, min(7.0 + reach, 80.0)])
+    # A lamp above the fog's top by more than its reach gets no region: nothing is built for it.
+    above = dict(LAMP, position=[0.0, 0.0, 80.0 + reach + 1.0])
+    far = scatter_jax.load_scene(_height_fog_doc(above, [0, -12, 2], [0, 0, 3]))
+    assert far.options.multiple.resolved_regions == ((1,),)
+    assert ms.build(far, far.media, far.options.multiple) == []
+
+
+def test_region_equals_a_box_fog_over_the_same_box(monkeypatch):
+    """The region's source (a `FogRegion`: heterogeneous voxels, the pair gather, the fog's own columns,
+    confined to its box) against the bounded-fog path (a box fog, the FFT convolution) where the two media are
+    the same inside the box: a height fog of nearly constant density (scale height 10⁶ m) and a box fog over
+    the region's box (order 1 at the voxel centres for both, `REGION_SUBVOXEL` = 1). At points inside the box
+    and toward any camera direction their sources must agree; outside it the region's is 0."""
+    monkeypatch.setattr(ms, "REGION_SUBVOXEL", 1)
+    camera, look_at = [2.0, -6.0, 5.0], [0.0, 6.0, 4.0]
+    fog_doc = _height_fog_doc(LAMP, camera, look_at, scale_height=1e6, orders=3)
+    fog = scatter_jax.load_scene(fog_doc, dtype=jnp.float64)
+    low, high = (np.asarray(v) for v in ms.region_box(fog.media[0], fog.lights[0]))
+    box_doc_ = dict(fog_doc, media=[{"kind": "box_fog", "min": low.tolist(), "max": high.tolist(), "beta": 0.02,
+                                     "absorption": 0.002, "phase": {"kind": "hg", "g": 0.5}}])
+    box = scatter_jax.load_scene(box_doc_, dtype=jnp.float64)
+    build = eqx.filter_jit(lambda scene: ms.build(scene, tuple(m.prepare() for m in scene.media),
+                                                  scene.options.multiple))
+    (ours,), (theirs,) = build(fog), build(box)
+    assert ours.confined and not theirs.confined
+    rng = np.random.default_rng(11)
+    points = jnp.asarray(low + rng.uniform(0.02, 0.98, (64, 3)) * (high - low))
+    directions = rng.normal(size=(64, 3))
+    directions = jnp.asarray(directions / np.linalg.norm(directions, axis=1, keepdims=True))
+    densities = ((jnp.asarray(1.0, jnp.float64),),)  # the march's density tuple of the one medium
+
+    def sources(source, xs):
+        return np.asarray(jax.vmap(lambda x, d: source.source(x, d, densities))(xs, directions))
+
+    expected = sources(theirs, points)
+    assert np.all(expected > 0)
+    # The height fog's density varies by 3.6e-5 across the box.
+    assert relative_error(sources(ours, points), expected) < 1e-5
+    outside = points.at[:, 1].set(high[1] + 0.5)
+    np.testing.assert_array_equal(sources(ours, outside), 0.0)
+
+
+def test_region_gradients_match_central_differences():
+    """d/dβ (3 channels), d/dg and d/dρ of the multiple-scattering part that a spot lamp's region adds."""
+    doc = _height_fog_doc(LAMP, [0, -12, 2], [0, 0, 3], width=4, height=3, samples=16)
+    doc["render"]["multiple"]["grid"] = 4
+    scene = scatter_jax.load_scene(doc, dtype=jnp.float64)
+    where = lambda s: (s.media[0].beta, s.media[0].phase.g, s.media[0].rho)  # noqa: E731
+    x0 = np.concatenate([np.ravel(np.asarray(v)) for v in where(scene)])
+    weights = jnp.asarray(np.random.default_rng(7).uniform(0.5, 1.5, (3, 4, 3)))
+
+    def multiple_part(x):
+        x = jnp.asarray(x, jnp.float64)
+        updated = eqx.tree_at(where, scene, (x[:3], x[3], x[4]))
+        return jnp.sum(weights * (scatter_jax.render(updated) - scatter_jax.render(updated, scattering="single")))
+
+    grad = np.asarray(jax.grad(multiple_part)(jnp.asarray(x0)))
+    numeric = np.array([central_difference(lambda t, k=k: multiple_part(np.where(np.arange(5) == k, t, x0)),
+                                           x0[k], 1e-5 * abs(x0[k])) for k in range(5)])
+    assert np.all(np.abs(numeric) > 0)
+    assert relative_error(grad, numeric) < 1e-5
+
+
+@pytest.mark.slow
+@pytest.mark.ci
+def test_street_lamp_in_height_fog_against_the_path_tracer():
+    """The Fig. 10 street's fog around one spot lamp (benchmarks/positional_height_fog.py's scene, smaller):
+    the region's image mean within 6% of the path tracer's (all orders), where single scattering is about 30%
+    below it. The image mean, not the RMSE: a lamp inside the fog makes the tracer's per-pixel noise high
+    (its next-event estimates near the lamp), its mean over the image steady."""
+    import json
+    from pathlib import Path
+
+    with open(Path(__file__).resolve().parents[1] / "data" / "scenes" / "fig10_street.json") as f:
+        doc = json.load(f)
+    doc.pop("geometry")
+    doc["lights"] = [{k: v for k, v in doc["lights"][0].items() if k != "shadow_map_resolution"}]
+    doc["camera"].update(width=12, height=8, position=[0.5, -12.0, 2.2], look_at=[-5.5, 0.0, 3.0])
+    doc["render"] = {"scattering": "multiple", "samples": 128, "supersample": 2}
+    scene = scatter_jax.load_scene(doc, dtype=jnp.float64)
+    layers = pathtrace_layers(scene, 8192, seed=4)
+    reference = np.asarray(layers["radiance"])
+    mask = _light_pixel_mask(doc, doc["lights"][0]["position"])
+    # The standard error of the reference's image mean (pixels independent).
+    mean_noise = float(np.sqrt(np.asarray(layers["variance"])[mask].sum()) / reference[mask].sum())
+    image = np.asarray(scatter_jax.render(scene))
+    single = np.asarray(scatter_jax.render(scene, scattering="single"))
+    ratio = float(image[mask].mean() / reference[mask].mean())
+    single_ratio = float(single[mask].mean() / reference[mask].mean())
+    print(f"\nstreet lamp: image mean / path tracer {ratio:.4f} (single {single_ratio:.4f}, reference mean noise "
+          f"{mean_noise:.4f}); orders {scene.options.multiple.resolved_regions}")
+    assert mean_noise < 0.015, "raise spp"
+    assert single_ratio < 0.8
+    assert abs(ratio - 1.0) < 0.06
