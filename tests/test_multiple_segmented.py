@@ -336,10 +336,18 @@ def _small_scene():
     return scatter_jax.load_scene(doc, dtype=jnp.float64)
 
 
-def test_gradients_match_central_differences():
+def _region_scene():
+    doc = _height_fog_doc(LAMP, [0, -12, 2], [0, 0, 3], width=4, height=3, samples=16)
+    doc["render"]["multiple"]["grid"] = 4
+    return scatter_jax.load_scene(doc, dtype=jnp.float64)
+
+
+@pytest.mark.parametrize("case", ["box", "region"])
+def test_gradients_match_central_differences(case):
     """d/dβ (3 channels), d/dg and d/dρ of the multiple-scattering part of a small image (one compilation of
-    the gradient, one of the image), against central differences."""
-    scene = _small_scene()
+    the gradient, one of the image), against central differences: a box fog's, and the part that a spot
+    lamp's region adds in a height fog."""
+    scene = _small_scene() if case == "box" else _region_scene()
     where = lambda s: (s.media[0].beta, s.media[0].phase.g, s.media[0].rho)  # noqa: E731
     x0 = np.concatenate([np.ravel(np.asarray(v)) for v in where(scene)])
     weights = jnp.asarray(np.random.default_rng(5).uniform(0.5, 1.5, (3, 4, 3)))
@@ -493,27 +501,6 @@ def test_region_equals_a_box_fog_over_the_same_box(monkeypatch):
     assert relative_error(sources(ours, points), expected) < 1e-5
     outside = points.at[:, 1].set(high[1] + 0.5)
     np.testing.assert_array_equal(sources(ours, outside), 0.0)
-
-
-def test_region_gradients_match_central_differences():
-    """d/dβ (3 channels), d/dg and d/dρ of the multiple-scattering part that a spot lamp's region adds."""
-    doc = _height_fog_doc(LAMP, [0, -12, 2], [0, 0, 3], width=4, height=3, samples=16)
-    doc["render"]["multiple"]["grid"] = 4
-    scene = scatter_jax.load_scene(doc, dtype=jnp.float64)
-    where = lambda s: (s.media[0].beta, s.media[0].phase.g, s.media[0].rho)  # noqa: E731
-    x0 = np.concatenate([np.ravel(np.asarray(v)) for v in where(scene)])
-    weights = jnp.asarray(np.random.default_rng(7).uniform(0.5, 1.5, (3, 4, 3)))
-
-    def multiple_part(x):
-        x = jnp.asarray(x, jnp.float64)
-        updated = eqx.tree_at(where, scene, (x[:3], x[3], x[4]))
-        return jnp.sum(weights * (scatter_jax.render(updated) - scatter_jax.render(updated, scattering="single")))
-
-    grad = np.asarray(jax.grad(multiple_part)(jnp.asarray(x0)))
-    numeric = np.array([central_difference(lambda t, k=k: multiple_part(np.where(np.arange(5) == k, t, x0)),
-                                           x0[k], 1e-5 * abs(x0[k])) for k in range(5)])
-    assert np.all(np.abs(numeric) > 0)
-    assert relative_error(grad, numeric) < 1e-5
 
 
 @pytest.mark.slow
