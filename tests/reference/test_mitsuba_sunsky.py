@@ -127,8 +127,9 @@ def test_horizon_and_below():
 
 # Mitsuba's spectral `eval` interpolates channels floor(n) and floor(n) + 1, n = (λ − 320 nm) / 40 nm, and reads
 # both even at λ = 720 nm (n = 10), where channel 11 lies past its 11-channel tables: that out-of-bounds read is
-# weighted by 0, but 0 · NaN = NaN when the memory there holds a NaN or an inf (85 of 3000 fresh emitters gave a
-# non-finite value at 720 nm on our machine, none at 720 − 1e-3 nm; CI failed on it). So the last wavelength is queried a hair inside the table, where
+# weighted by 0, but 0 · NaN = NaN when the memory there holds a NaN or an inf (85 and 795 of 3000 fresh emitters
+# gave a non-finite value at 720 nm in two runs here, none at 720 − 1e-3 nm: benchmarks/mitsuba_sunsky_720nm.py;
+# CI failed on it). So the last wavelength is queried a hair inside the table, where
 # Mitsuba's value is 2.5e-5 of the way from channel 10 back to channel 9: a change far below TOLERANCE.
 LAST_WAVELENGTH_INSET_NM = 1e-3
 
