@@ -11,8 +11,11 @@ reference pixel; the image mean is the steadier number (the per-pixel noise of a
 Render times: medians of 3 after compilation. Writes benchmarks/results/positional_height_fog.{json,md}.
 `--preset-time` instead times the whole Fig. 10 preset (240×150, four spot lamps, its buildings and shadow
 maps, float32), single against multiple scattering: benchmarks/results/positional_height_fog_time.json.
+`--seam` measures the seam of docs/multiple_scattering.md: the Fig. 10 preset with its first lamp, 120×75, the
+largest drop of the multiple-scattering part between neighbouring pixels of row 40, at the fine table's
+default `VIEW_UPSAMPLING` and twice it: benchmarks/results/positional_height_fog_seam.json.
 Usage:
-    python benchmarks/positional_height_fog.py [--spp 16384] [--preset-time]
+    python benchmarks/positional_height_fog.py [--spp 16384] [--preset-time] [--seam]
 """
 
 from __future__ import annotations
@@ -127,14 +130,46 @@ def preset_time(out: Path):
     print(json.dumps(result))
 
 
+def seam(out: Path):
+    with open(ROOT / "data" / "scenes" / "fig10_street.json", encoding="utf-8") as f:
+        doc = json.load(f)
+    doc["render"]["scattering"] = "multiple"
+    doc["lights"] = doc["lights"][:1]
+    doc["camera"].update(width=120, height=75)
+    default = multiple_segmented.VIEW_UPSAMPLING
+    rows = []
+    try:
+        for upsampling in (default, 2 * default):
+            multiple_segmented.VIEW_UPSAMPLING = upsampling
+            jax.clear_caches()
+            scene = scatter_jax.load_scene(doc)
+            part = (np.asarray(scatter_jax.render(scene)) -
+                    np.asarray(scatter_jax.render(scene, scattering="single"))).mean(axis=-1)[40]
+            part = part / part.max()
+            column = int(np.argmin(np.diff(part)))
+            # The drop over the four pixels across the steepest step.
+            rows.append({"view_upsampling": upsampling, "column": column,
+                         "drop_over_4_pixels": float(part[column - 1] - part[column + 3]),
+                         "relative_drop": float(1.0 - part[column + 3] / part[column - 1])})
+    finally:
+        multiple_segmented.VIEW_UPSAMPLING = default
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "positional_height_fog_seam.json").write_text(json.dumps(rows, indent=2) + "\n")
+    print(json.dumps(rows))
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--spp", type=int, default=16384)
     parser.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results")
     parser.add_argument("--preset-time", action="store_true")
+    parser.add_argument("--seam", action="store_true")
     args = parser.parse_args()
     if args.preset_time:
         preset_time(args.out)
+        return
+    if args.seam:
+        seam(args.out)
         return
     results = []
     for name, doc in (("Fig. 10 street, one spot lamp", street()), ("dense height fog, point light", dense_point())):
