@@ -261,7 +261,7 @@ def _resolve_regions(options, media, lights, geometry) -> tuple:
                 region = FogRegion(medium, *region_box(medium, light, geometry))
                 q = order_ratio(region)
             except (jax.errors.ConcretizationTypeError, jax.errors.TracerArrayConversionError):
-                row.append(options.orders if options.orders > 0 else DEFAULT_TRACED_ORDERS)
+                row.append(_unresolved_orders(options))
                 continue
             if q <= 0.0:
                 row.append(1)  # the reach lies outside the fog
@@ -286,6 +286,11 @@ def region_orders(options: MultipleOptions, index: int, light_index: int) -> int
     one, else as `medium_orders`."""
     if index < len(options.resolved_regions) and light_index < len(options.resolved_regions[index]):
         return options.resolved_regions[index][light_index]
+    return _unresolved_orders(options)
+
+
+def _unresolved_orders(options: MultipleOptions) -> int:
+    """The orders where none were resolved from values: `orders` if given, else `DEFAULT_TRACED_ORDERS`."""
     return options.orders if options.orders > 0 else DEFAULT_TRACED_ORDERS
 
 
@@ -294,4 +299,4 @@ def medium_orders(options: MultipleOptions, index: int) -> int:
     resolved, `DEFAULT_TRACED_ORDERS` when `orders` is 0)."""
     if index < len(options.resolved):
         return options.resolved[index]
-    return options.orders if options.orders > 0 else DEFAULT_TRACED_ORDERS
+    return _unresolved_orders(options)

@@ -408,15 +408,19 @@ class SegmentedSource(MultipleSource):
         cell = self._cell(position)
         return (cell[0] * m + cell[1]) * m + cell[2]
 
-    def _value(self, position, toward_camera):
-        """The table's source per unit β ρ at one position (c,)."""
-        row = self.table[self._index(position)]  # (1 + lights, c): one gather
+    def _from_row(self, row, phases):
+        """The source per unit β ρ (c,) from a table row (1 + lights, c) and the phases at each light's
+        scattering angle (lights,)."""
         # A truncated series (or the extrapolation to the faces) may dip below 0: radiance does not.
         value = jnp.maximum(row[0], 0.0)
-        phases = self._phases(position, toward_camera)
         for i in range(len(self.lights)):
             value = value + phases[i] * row[1 + i]
         return value
+
+    def _value(self, position, toward_camera):
+        """The table's source per unit β ρ at one position (c,)."""
+        row = self.table[self._index(position)]  # (1 + lights, c): one gather
+        return self._from_row(row, self._phases(position, toward_camera))
 
     def view_intervals(self, origin, direction):
         """A region's box (`confined`): the fog's own interval on the ray may be kilometres long, its samples
@@ -465,7 +469,7 @@ class SegmentedSource(MultipleSource):
         held = rows[index.astype(jnp.int32)]  # (n, 1 + lights, c)
         # The phase at each sample's own scattering angle: near a lamp it turns faster than the reads go.
         phases = jax.vmap(lambda x: self._phases(x, -direction))(positions)  # (n, lights)
-        values = jnp.maximum(held[:, 0], 0.0) + jnp.sum(phases[:, :, None] * held[:, 1:], axis=1)
+        values = jax.vmap(self._from_row)(held, phases)
         values = jnp.where(self._inside(positions)[:, None], values, 0.0)
         return self.beta * densities[self.medium_index][0][:, None] * values
 
@@ -557,19 +561,15 @@ def _light_order_one(voxels, media, light, p_k, medium, forward_beta):
     $E\,T'\,p'(\boldsymbol\omega\cdot\mathbf a)$, a the light's propagation direction at the voxel, T' its
     transmittance with this medium's extinction δ-M scaled (`_scaled_light`); for a `FogRegion` their mean
     over `REGION_SUBVOXEL`³ points of the voxel (its edge cuts the voxels)."""
-    n_sub = REGION_SUBVOXEL if isinstance(medium, FogRegion) else 1
-    if n_sub == 1:
-        irradiance, _, scaled, propagation = jax.vmap(
-            lambda x: _scaled_light(x, media, light, medium, forward_beta))(voxels.centres)
-        # p'(ω·a) = Σ_k p'_k B_k(ω) B_k(a) (the addition theorem).
-        return (irradiance * scaled)[:, None, :] * (p_k * angular_basis(propagation))[:, :, None]
+    n_sub = REGION_SUBVOXEL if isinstance(medium, FogRegion) else 1  # 1: the centre alone
     f = (np.arange(n_sub) + 0.5) / n_sub - 0.5
     sub = np.stack(np.meshgrid(f, f, f, indexing="ij"), axis=-1).reshape(-1, 3)
-    points = voxels.centres[:, None, :] + jnp.asarray(sub, voxels.spacing.dtype) * voxels.spacing
+    points = voxels.centres[:, None, :] + jnp.asarray(sub, voxels.spacing.dtype) * voxels.spacing  # (N, S, 3)
     irradiance, _, scaled, propagation = jax.vmap(jax.vmap(
         lambda x: _scaled_light(x, media, light, medium, forward_beta)))(points)
-    coeff = (irradiance * scaled)[:, :, None, :] * (p_k * angular_basis(propagation))[:, :, :, None]
-    return jnp.mean(coeff, axis=1)
+    # p'(ω·a) = Σ_k p'_k B_k(ω) B_k(a) (the addition theorem).
+    coefficients = (irradiance * scaled)[:, :, None, :] * (p_k * angular_basis(propagation))[:, :, :, None]
+    return jnp.mean(coefficients, axis=1)
 
 
 def _offset_products(voxels):
