@@ -510,11 +510,9 @@ def test_street_lamp_in_height_fog_against_the_path_tracer():
     the region's image mean within 6% of the path tracer's (all orders), where single scattering is about 30%
     below it. The image mean, not the RMSE: a lamp inside the fog makes the tracer's per-pixel noise high
     (its next-event estimates near the lamp), its mean over the image steady."""
-    import json
-    from pathlib import Path
+    from conftest import scene_document
 
-    with open(Path(__file__).resolve().parents[1] / "data" / "scenes" / "fig10_street.json") as f:
-        doc = json.load(f)
+    doc = scene_document("fig10_street")
     doc.pop("geometry")
     doc["lights"] = [{k: v for k, v in doc["lights"][0].items() if k != "shadow_map_resolution"}]
     doc["camera"].update(width=12, height=8, position=[0.5, -12.0, 2.2], look_at=[-5.5, 0.0, 3.0])
