@@ -53,9 +53,9 @@ def _light_source(media, densities, light, position, direction, directional_weig
     """Σ_c β_c ρ_c p_c(cos θ) · E · T_light at one point, for one light."""
     if light.positional:
         to_light, irradiance, distance = light.arriving(position)
-        cos_theta = jnp.dot(direction, to_light)
         transmittance = light_transmittance(media, position, to_light, distance)
-        weights = [tuple(None if phase is None else beta * phase(cos_theta) for beta, _, phase in m.components())
+        weights = [tuple(None if phase is None else beta * phase.between(direction, to_light)
+                         for beta, _, phase in m.components())
                    for m in media]
     else:
         to_light, irradiance = light.to_light, light.irradiance
@@ -150,8 +150,8 @@ def march_ray(media, lights, origin, direction, t_near, t_far, jitter, samples, 
         if light.positional:
             weights.append(None)
             continue
-        cos_theta = jnp.dot(direction, light.to_light)
-        weights.append([tuple(None if phase is None else beta * phase(cos_theta) for beta, _, phase in m.components())
+        weights.append([tuple(None if phase is None else beta * phase.between(direction, light.to_light)
+                              for beta, _, phase in m.components())
                         for m in media])
 
     channels = media[0].components()[0][0].shape[0]

@@ -160,12 +160,11 @@ def _march_direction(media, shadowing, lights, position, direction, steps, t_lim
             """E T_light Σ_c β_c ρ_c p_c(ω·l) at one sample: the light scattered once toward x."""
             to_light, irradiance, distance = light.arriving(p)
             t_light = light_transmittance(shadowing, p, to_light, distance if light.positional else None)
-            cos_theta = jnp.dot(direction, to_light)
             phased = 0.0
             for medium, medium_rho in zip(media, rho):
                 for (beta, _, phase), density in zip(medium.components(), medium_rho):
                     if phase is not None:
-                        p_c = _INV_4PI if _isotropic_first(phase) else phase(cos_theta)
+                        p_c = _INV_4PI if _isotropic_first(phase) else phase.between(direction, to_light)
                         phased = phased + beta * density * p_c
             return irradiance * t_light * phased
         radiance = radiance + jnp.sum(weight * jax.vmap(scattered)(points, densities), axis=0)

@@ -400,7 +400,7 @@ class SegmentedSource(MultipleSource):
     def _phases(self, position, toward_camera):
         """The phase at each light's scattering angle toward the camera (lights,)."""
         # The light propagates along −to_light (`Light.arriving`, as for order 1 and the forward-peak factor).
-        return jnp.stack([self.phase(-jnp.dot(light.arriving(position)[0], toward_camera))
+        return jnp.stack([self.phase.between(-toward_camera, light.arriving(position)[0])
                           for light in self.lights])
 
     def _index(self, position):

@@ -290,8 +290,7 @@ def _next_event(media, lights, position, direction, scattering, phases, occluder
         transmittance = light_transmittance(media, position, to_light, distance if light.positional else None)
         if occluders is not None and occluders[k]:
             transmittance = jnp.where(occluded(occluders[k], position, to_light, distance), 0.0, transmittance)
-        cos_theta = jnp.dot(direction, to_light)
-        phase_term = sum(sigma_s * phase(cos_theta) for sigma_s, phase in zip(scattering, phases))
+        phase_term = sum(sigma_s * phase.between(direction, to_light) for sigma_s, phase in zip(scattering, phases))
         total = total + irradiance * transmittance * phase_term
     return total
 

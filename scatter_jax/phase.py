@@ -26,31 +26,51 @@ CORNETTE_SHANKS_G_RANGE = (-0.75, 0.99)
 
 
 class Phase(eqx.Module):
-    """A normalised phase function of $\\cos\\theta$; subclasses implement `__call__`."""
+    """A normalised phase function of the scattering angle; subclasses implement `of_angle`.
+
+    Near a sharp peak the value depends on $1 - \\cos\\theta$ (or $1 + \\cos\\theta$ for g < 0), and forming it as
+    `1 - d·l` from a float32 dot product leaves an absolute error of ~6e-8, which at |g| = 0.999 (denominator
+    ≈ 1e-6) is a 10–30% error that depends on the CPU's rounding. `between` forms both from the vectors
+    without cancellation: for unit vectors $1 - \\mathbf d\\cdot\\mathbf l = |\\mathbf d - \\mathbf l|^2/2$ and
+    $1 + \\mathbf d\\cdot\\mathbf l = |\\mathbf d + \\mathbf l|^2/2$ (relative error ~1e-7 at any angle).
+    """
 
     def __call__(self, cos_theta: Float[Array, "..."]) -> Float[Array, "..."]:
+        """p(cos θ) in sr⁻¹, for a cosine already formed (a sampled one, a quadrature node)."""
+        return self.of_angle(cos_theta, 1.0 - cos_theta, 1.0 + cos_theta)
+
+    def between(self, direction: Float[Array, "3"], to_light: Float[Array, "3"]) -> Float[Array, ""]:
+        """p in sr⁻¹ for light arriving along −`to_light` scattered into `direction` (unit vectors; cos θ = d·l),
+        with 1 ∓ cos θ formed without cancellation."""
+        difference = direction - to_light
+        total = direction + to_light
+        return self.of_angle(jnp.dot(direction, to_light), 0.5 * jnp.dot(difference, difference),
+                             0.5 * jnp.dot(total, total))
+
+    def of_angle(self, cos_theta, one_minus_cos, one_plus_cos):
+        """p from cos θ, 1 − cos θ and 1 + cos θ (each formed as accurately as the caller can)."""
         raise NotImplementedError
 
 
 class IsotropicPhase(Phase):
     """$p = 1/(4\\pi)$."""
 
-    def __call__(self, cos_theta):
+    def of_angle(self, cos_theta, one_minus_cos, one_plus_cos):
         return jnp.full_like(cos_theta, _INV_4PI)
 
 
 class RayleighPhase(Phase):
     """The paper's Eq. (2): $p = \\frac{3}{16\\pi}(1 + \\cos^2\\theta)$ (no parameter)."""
 
-    def __call__(self, cos_theta):
+    def of_angle(self, cos_theta, one_minus_cos, one_plus_cos):
         return (3.0 / (16.0 * math.pi)) * (1.0 + cos_theta * cos_theta)
 
 
-def _hg_denominator(g, cos_theta):
+def _hg_denominator(g, one_minus_cos, one_plus_cos):
     """1 + g² − 2g cosθ without cancellation near the peak: (1 − g)² + 2g(1 − cosθ) for g ≥ 0 and
     (1 + g)² − 2g(1 + cosθ) for g < 0 (in float32 the naive sum loses 10% of the peak at |g| = 0.999)."""
-    forward = (1.0 - g) ** 2 + 2.0 * g * (1.0 - cos_theta)
-    backward = (1.0 + g) ** 2 - 2.0 * g * (1.0 + cos_theta)
+    forward = (1.0 - g) ** 2 + 2.0 * g * one_minus_cos
+    backward = (1.0 + g) ** 2 - 2.0 * g * one_plus_cos
     return jnp.where(g >= 0, forward, backward)
 
 
@@ -63,10 +83,10 @@ class HenyeyGreensteinPhase(Phase):
 
     g: Float[Array, ""]
 
-    def __call__(self, cos_theta):
+    def of_angle(self, cos_theta, one_minus_cos, one_plus_cos):
         g = self.g
-        denom = _hg_denominator(g, cos_theta)
-        return _INV_4PI * (1.0 - g * g) / (denom * jnp.sqrt(denom))
+        denom = _hg_denominator(g, one_minus_cos, one_plus_cos)
+        return _INV_4PI * (1.0 - g) * (1.0 + g) / (denom * jnp.sqrt(denom))
 
 
 class CornetteShanksPhase(Phase):
@@ -77,8 +97,8 @@ class CornetteShanksPhase(Phase):
 
     g: Float[Array, ""]
 
-    def __call__(self, cos_theta):
+    def of_angle(self, cos_theta, one_minus_cos, one_plus_cos):
         g = self.g
-        denom = _hg_denominator(g, cos_theta)
-        norm = 3.0 * (1.0 - g * g) / (8.0 * math.pi * (2.0 + g * g))
+        denom = _hg_denominator(g, one_minus_cos, one_plus_cos)
+        norm = 3.0 * (1.0 - g) * (1.0 + g) / (8.0 * math.pi * (2.0 + g * g))
         return norm * (1.0 + cos_theta * cos_theta) / (denom * jnp.sqrt(denom))

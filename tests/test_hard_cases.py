@@ -25,7 +25,10 @@ from scatter_jax.media import EarthAtmosphere
 WIDTH, HEIGHT, SAMPLES = 4, 3, 16
 PLANET_M, TOP_M = 6360e3, 6460e3
 FD_RTOL = 1e-5
-F32_RTOL = 1e-4
+# float32 against float64, per pixel: each of a ray's SAMPLES segments adds a term of ≲ 8 roundings (exp, the
+# phase, the products), so the sum's worst-case relative error is 8·SAMPLES·u (Higham's bound for recursive
+# summation, u = 2⁻²⁴), ≈ 7.6e-6 here; measured 2.5e-7–1.4e-6 under every XLA CPU ISA (test_float32_isa.py).
+F32_RTOL = 8 * SAMPLES * 2.0 ** -24
 _WEIGHTS = np.random.default_rng(11).uniform(0.5, 1.5, size=(HEIGHT, WIDTH, 3))
 
 
@@ -153,7 +156,11 @@ def test_cornette_shanks_range_ends(g):
 
 # HG at ±0.999, looking across the fog, and from inside it with one pixel's centre exactly toward the sun
 # (cos θ = 1: the forward peak, p ≈ 1.6e5 sr⁻¹ at g = 0.999, the backward minimum at −0.999): finite,
-# gradients match differences; float32 within 1e-4 of float64 even at the peak.
+# gradients match differences; float32 near float64 even at the peak. There the value's condition number in g
+# is |d ln p/dg| = |1/(1 + g) + 2/(1 − g)| (2001 at 0.999, 1001 at −0.999), and the scene's g is itself rounded
+# to float32 (|δg| = 1.3e-8 at ±0.999), so float32 can hold the peak to κ·|δg| (2.6e-5, 1.3e-5) plus the
+# march's F32_RTOL; asserted at twice that (measured 1.35e-5 and 2.6e-5 under every ISA, κ·|δg| itself; 15–27% before 1 − cos θ
+# was formed as |d − l|²/2).
 @pytest.mark.parametrize("toward_sun", [False, True], ids=["across", "toward_sun"])
 @pytest.mark.parametrize("g", [-0.999, 0.999])
 def test_henyey_greenstein_range_ends(g, toward_sun):
@@ -167,7 +174,9 @@ def test_henyey_greenstein_range_ends(g, toward_sun):
     assert image.max() > 0
     check_finite_differences(scene, value, grads)
     if toward_sun:
-        check_float32(document, image)
+        kappa = abs(1.0 / (1.0 + g) + 2.0 / (1.0 - g))  # p(cos θ = 1) = (1 + g)/(4π(1 − g)²)
+        delta_g = abs(float(np.float32(g)) - g)
+        check_float32(document, image, rtol=2.0 * (kappa * delta_g + F32_RTOL))
 
 
 # --- The sun from below the horizon to the zenith ------------------------------------------------------------
@@ -341,7 +350,7 @@ def test_optically_thick(kind, dtype):
 # --- Tiny and huge boxes -------------------------------------------------------------------------------------
 
 # A 1 mm box 3 mm from the camera (near plane at 10 µm, β = 1000 m⁻¹) and a 1000 km box seen from 1200 km
-# (β = 1e-6 m⁻¹): both lit and finite, gradients match differences, float32 within 1e-4 of float64.
+# (β = 1e-6 m⁻¹): both lit and finite, gradients match differences, float32 within F32_RTOL of float64.
 @pytest.mark.parametrize("size", ["1mm", "1000km"])
 def test_tiny_and_huge_boxes(size):
     if size == "1mm":
@@ -364,7 +373,7 @@ ORDINARY = {
 }
 
 
-# Per pixel within 1e-4 (measured 6e-7 to 2e-6); float32 gradients within 1e-3 of float64's.
+# Per pixel within F32_RTOL (measured 2.5e-7 to 1.4e-6); float32 gradients within 1e-3 of float64's.
 @pytest.mark.parametrize("kind", list(ORDINARY))
 def test_float32_matches_float64(kind):
     document = ORDINARY[kind]()

@@ -146,3 +146,34 @@ def test_dtype_preserved(kind, g, dtype):
     mu = jnp.linspace(-1.0, 1.0, 7, dtype=dtype)
     out = _make(kind, g, dtype)(mu)
     assert out.dtype == dtype and out.shape == mu.shape
+
+
+# --- The peak from two directions, in float32 ------------------------------------------------------------
+
+# `Phase.between` forms 1 ∓ cos θ as |d ∓ l|²/2, which for unit vectors near each other carries a relative
+# error of a few ulps; `1 − d·l` from a float32 dot product carries an *absolute* error of ~6e-8, which at
+# |g| = 0.999 (denominator (1 − |g|)² ≈ 1e-6) is ~10% of the peak. With g the same float32 number in both, the
+# float32 value is then within 1.5 × (the denominator's ~4 roundings) + the quotient's 3 ≈ 9 ulps of the exact
+# value for those vectors: asserted at 16 ulps (2⁻²⁴ · 16 ≈ 1e-6).
+@pytest.mark.parametrize("kind", ["hg", "cornette_shanks"])
+@pytest.mark.parametrize("g", [-0.999, -0.9, 0.9, 0.999])
+def test_between_holds_the_peak_in_float32(kind, g):
+    if kind == "cornette_shanks":
+        g = max(g, CS_GS[0])
+    g32 = float(np.float32(g))
+    rng = np.random.default_rng(5)
+    to_light = rng.normal(size=3)
+    to_light /= np.linalg.norm(to_light)
+    side = np.cross(to_light, rng.normal(size=3))
+    side /= np.linalg.norm(side)
+    sign = 1.0 if g > 0 else -1.0  # the peak of p's denominator's small term: θ = 0 for g > 0, π for g < 0
+    for angle in (0.0, 1e-5, 1e-4, 3e-4, 1e-3, 1e-2, 0.3):
+        direction = sign * (math.cos(angle) * to_light + math.sin(angle) * side)
+        d32, l32 = direction.astype(np.float32), to_light.astype(np.float32)
+        # The exact value for the vectors float32 holds, from their normalised float64 copies.
+        d64, l64 = d32.astype(np.float64), l32.astype(np.float64)
+        d64, l64 = d64 / np.linalg.norm(d64), l64 / np.linalg.norm(l64)
+        exact = float(_make(kind, g32, jnp.float64).between(jnp.asarray(d64), jnp.asarray(l64)))
+        value = _make(kind, g32, jnp.float32).between(jnp.asarray(d32), jnp.asarray(l32))
+        assert value.dtype == jnp.float32
+        assert abs(float(value) / exact - 1.0) <= 16 * 2.0 ** -24, (angle, float(value), exact)

@@ -1,0 +1,36 @@
+"""The float32-against-float64 tests again, with XLA's CPU code generation restricted to older instruction sets.
+
+XLA compiles for the CPU it runs on, and different vector widths and fused multiply–adds round float32
+differently: a float32 test that passes on one machine by luck of rounding fails on another (the HG peak at
+g = 0.999 was off by 15.5% on AMD EPYC and within 1e-4 on Intel Xeon). `--xla_cpu_max_isa` reproduces those
+differences on this machine, so each float32 tolerance is checked against every code path a CI machine may
+take, not just this one's default (which the ordinary run of the suite covers).
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+TESTS = Path(__file__).resolve().parent
+# Every test that compares a float32 render or phase with float64 (tolerances stated beside each).
+SELECTION = [
+    "test_hard_cases.py::test_float32_matches_float64",
+    "test_hard_cases.py::test_tiny_and_huge_boxes",
+    "test_hard_cases.py::test_henyey_greenstein_range_ends",
+    "test_phase.py::test_between_holds_the_peak_in_float32",
+    "test_phase.py::test_normalised_float32",
+]
+
+
+@pytest.mark.parametrize("isa", ["SSE4_2", "AVX", "AVX2"])
+def test_float32_tolerances_hold_under_restricted_isa(isa):
+    env = dict(os.environ, XLA_FLAGS=f"{os.environ.get('XLA_FLAGS', '')} --xla_cpu_max_isa={isa}".strip())
+    command = [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-p", "no:xdist",
+               *SELECTION]
+    result = subprocess.run(command, cwd=TESTS, env=env, capture_output=True, text=True, timeout=900)
+    assert result.returncode == 0, result.stdout[-4000:] + result.stderr[-2000:]
