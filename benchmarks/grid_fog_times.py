@@ -23,7 +23,7 @@ import jax
 import numpy as np
 
 import scatter_jax as sj
-from scatter_jax.scene import read_scene_document
+from scatter_jax.scene._parse import read_scene_document
 
 ROOT = Path(__file__).resolve().parents[1]
 PRESET = ROOT / "data" / "scenes" / "fig9_grid_fog.json"

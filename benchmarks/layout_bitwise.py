@@ -35,7 +35,7 @@ WIDTH, HEIGHT, SAMPLES = 48, 27, 16
 def _path_tracer():
     """`scatter_jax.pathtrace` (the function, re-exported by the package) or, before it was, the module's."""
     try:
-        from scatter_jax import pathtrace as tracer
+        from scatter_jax.integrate import _pathtrace as tracer
     except ImportError:
         tracer = importlib.import_module("scatter_jax.integrate").pathtrace
     return tracer.pathtrace if inspect.ismodule(tracer) else tracer
@@ -88,6 +88,9 @@ def main() -> int:
         for scattering in ("single", "multiple"):
             doc = copy.deepcopy(document)
             doc["render"]["scattering"] = scattering
+            blur = doc["render"].get("blur")
+            if scattering == "multiple" and isinstance(blur, dict) and blur.get("light_sigma"):
+                blur["light_sigma"] = 0.0  # the light guide models single scattering only (a scene error)
             try:
                 scene = scatter_jax.load_scene(doc, base_dir=str(base_dir))
                 image = np.asarray(scatter_jax.render(scene), np.float32)

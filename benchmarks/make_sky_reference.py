@@ -27,7 +27,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 import scatter_jax  # noqa: E402
-from scatter_jax.pathtrace import pathtrace_layers  # noqa: E402
+from scatter_jax.integrate._pathtrace import pathtrace_layers  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_OUT = ROOT / "tests" / "data" / "plane_parallel_sky_reference.npz"

@@ -30,7 +30,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import scatter_jax as sj
-from scatter_jax.pathtrace import pathtrace_layers
+from scatter_jax.integrate._pathtrace import pathtrace_layers
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results"
@@ -103,7 +103,7 @@ def methods(scene):
     for orders in (1, 2, 3, 4):
         listing[f"segmented-{orders}"] = dict(multiple={"orders": orders, "tail": False})
     listing["segmented"] = dict(multiple={})
-    from scatter_jax import multiple_lut
+    from scatter_jax.multiple import _lut as multiple_lut
 
     lut_scene = sj.scene.with_render_options(scene, multiple={"method": "lut"})
     media = tuple(medium.prepare() for medium in lut_scene.media)

@@ -21,7 +21,7 @@ import equinox as eqx
 import jax
 
 import scatter_jax as sj
-from scatter_jax import multiple_lut
+from scatter_jax.multiple import _lut as multiple_lut
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -16,7 +16,7 @@ import jax
 import jax.numpy as jnp
 
 import scatter_jax as sj
-from scatter_jax import parameters as P
+from scatter_jax.scene import _parameters as P
 
 ROOT = Path(__file__).resolve().parents[1]
 args = [a for a in sys.argv[1:] if not a.startswith("--")]

@@ -35,8 +35,8 @@ def main(argv=None):
     import jax.numpy as jnp
 
     import scatter_jax as sj
-    from scatter_jax.render import trace_count
-    from scatter_jax.sequence import render_sequence, sequence_hours
+    from scatter_jax.pipeline._render import trace_count
+    from scatter_jax.pipeline._sequence import render_sequence, sequence_hours
 
     document = json.loads((ROOT / "data" / "scenes" / "default.json").read_text())
     document["camera"].update(width=args.width, height=args.height)
@@ -55,8 +55,8 @@ def main(argv=None):
     compilations = trace_count() - traces
     # The old cost: a static option that changes per frame recompiles every frame. `render.seed` is still
     # static, so three frames with distinct seeds show what each frame cost when `render.frame` was.
-    from scatter_jax.render import render_layers
-    from scatter_jax.sequence import scene_at
+    from scatter_jax.pipeline._render import render_layers
+    from scatter_jax.pipeline._sequence import scene_at
 
     recompiled = []
     for k in range(3):

@@ -33,9 +33,9 @@ import jax.numpy as jnp
 import numpy as np
 
 import scatter_jax
-from scatter_jax.march import MAX_RAY_LENGTH_M, _light_source, _phi, _segment_boundaries
-from scatter_jax.geometry import first_hit
-from scatter_jax.shadows import build_shadow_maps
+from scatter_jax.integrate._march import MAX_RAY_LENGTH_M, _light_source, segment_mean_transmittance, segment_boundaries
+from scatter_jax.geometry._surfaces import first_hit
+from scatter_jax.lights._shadow_maps import build_shadow_maps
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -85,7 +85,7 @@ def _chunk_marcher(scene, chunk, skip):
             d, t_near, t_far = rays
             t_surface = jax.vmap(lambda di: first_hit(scene.geometry, origin, di)[0])(d)
             t_end = jnp.minimum(jnp.minimum(t_far, t_surface), t_near + MAX_RAY_LENGTH_M)
-            bounds = jax.vmap(lambda di, a, b: _segment_boundaries(media_p, lights, origin, di, a, b, samples))(
+            bounds = jax.vmap(lambda di, a, b: segment_boundaries(media_p, lights, origin, di, a, b, samples))(
                 d, t_near, t_end)
             channels = media_p[0].components()[0][0].shape[0]
 
@@ -116,7 +116,7 @@ def _chunk_marcher(scene, chunk, skip):
                         part = lit()
                     source = source + part * visibility[:, None]
                 optical_depth = extinction * length[:, None]
-                radiance = radiance + transmittance * source * length[:, None] * _phi(optical_depth)
+                radiance = radiance + transmittance * source * length[:, None] * segment_mean_transmittance(optical_depth)
                 return (transmittance * jnp.exp(-optical_depth), radiance), None
 
             init = (jnp.ones((d.shape[0], channels), d.dtype), jnp.zeros((d.shape[0], channels), d.dtype))
@@ -140,7 +140,7 @@ def _shadowed_fraction(scene):
     def fraction(directions, near, far):
         def one(d, a, b):
             t_end = jnp.minimum(jnp.minimum(b, first_hit(scene.geometry, origin, d)[0]), a + MAX_RAY_LENGTH_M)
-            bounds = _segment_boundaries(media, scene.lights, origin, d, a, t_end, scene.options.samples)
+            bounds = segment_boundaries(media, scene.lights, origin, d, a, t_end, scene.options.samples)
             mids = origin[None] + (0.5 * (bounds[:-1] + bounds[1:]))[:, None] * d[None]
             return jnp.stack([jax.vmap(m.visibility)(mids) == 0 for m in maps if m is not None]).mean()
         return jax.vmap(one)(directions, near, far).mean()

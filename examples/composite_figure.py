@@ -42,9 +42,10 @@ def main(argv=None):
     import jax.numpy as jnp
 
     import scatter_jax as sj
-    from scatter_jax import io, solar
-    from scatter_jax._schema import Section
-    from scatter_jax.sequence import scene_at
+    from scatter_jax import io
+    from scatter_jax.lights import _solar as solar
+    from scatter_jax.schema._schema import Section
+    from scatter_jax.pipeline._sequence import scene_at
 
     base = json.loads((ROOT / "data" / "scenes" / "default.json").read_text())
     base["camera"].update(width=args.width, height=args.height)

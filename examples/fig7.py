@@ -4,7 +4,7 @@ paper's blur (depth term only, `light_sigma` removed), which smears the point li
 
     python examples/fig7.py [--out docs/fig7.png]
 
-Each panel has its own automatic exposure (scatter_jax.io.auto_exposure) taken from the top row's render,
+Each panel has its own automatic exposure (scatter_jax.io._images.auto_exposure) taken from the top row's render,
 so the two rows of a column are exposed alike.
 """
 
@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 import scatter_jax as sj
-from scatter_jax.io import auto_exposure, to_srgb8
+from scatter_jax.io._images import auto_exposure, to_srgb8
 
 ROOT = Path(__file__).resolve().parents[1]
 NAMES = ("fig7a_directional", "fig7b_point", "fig7c_spot")

@@ -63,7 +63,7 @@ class Panel:
 
 
 def _set(path, value):
-    from scatter_jax._schema import set_key_path
+    from scatter_jax.schema._schema import set_key_path
 
     def edit(document):
         set_key_path(document, path, value)
@@ -149,7 +149,7 @@ def render_panel(panel: Panel, scale: float, max_samples: int | None) -> None:
     import jax.numpy as jnp
 
     import scatter_jax as sj
-    from scatter_jax.scene import parse_scene, read_scene_document
+    from scatter_jax.scene._parse import parse_scene, read_scene_document
 
     path = SCENES / f"{panel.preset}.json"
     if not path.exists():

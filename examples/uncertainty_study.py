@@ -40,7 +40,7 @@ import numpy as np  # noqa: E402
 import fitting  # noqa: E402
 import scatter_jax as sj  # noqa: E402
 from fitting import uncertainty as U  # noqa: E402
-from scatter_jax.io import atomic_write, read_exr, write_exr  # noqa: E402
+from scatter_jax.io._images import atomic_write, read_exr, write_exr  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_SCENE = ROOT / "data" / "scenes" / "box_fog.json"

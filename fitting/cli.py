@@ -16,8 +16,8 @@ import time
 
 import numpy as np
 
-from scatter_jax._command_line import ArgumentParser, run_main
-from scatter_jax._schema import SceneError
+from scatter_jax.cli._args import ArgumentParser, run_main
+from scatter_jax.schema._schema import SceneError
 
 
 

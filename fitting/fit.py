@@ -24,7 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import scatter_jax as sj
-from scatter_jax._schema import SceneError
+from scatter_jax.schema._schema import SceneError
 
 from . import params as P
 from .solvers import SOLVERS, solve

@@ -42,7 +42,7 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 import scatter_jax as sj
-from scatter_jax._schema import SceneError
+from scatter_jax.schema._schema import SceneError
 
 from . import params as P
 

@@ -11,7 +11,7 @@ import pytest
 
 import scatter_jax as sj
 from fitting import relative_rmse
-from scatter_jax.blur import bilateral_blur
+from scatter_jax.post._blur import bilateral_blur
 
 ROOT = Path(__file__).resolve().parents[1]
 

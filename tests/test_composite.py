@@ -11,9 +11,9 @@ import pytest
 
 import scatter_jax
 from scatter_jax import SceneError
-from scatter_jax import composite as C
-from scatter_jax.render import render_layers, trace_count
-from scatter_jax.sequence import scene_at
+from scatter_jax.post import _composite as C
+from scatter_jax.pipeline._render import render_layers, trace_count
+from scatter_jax.pipeline._sequence import scene_at
 
 from conftest import scene_document
 

@@ -20,7 +20,7 @@ import pytest
 
 import scatter_jax
 from helpers import pinhole_directions
-from scatter_jax.media import EarthAtmosphere
+from scatter_jax.media._media import EarthAtmosphere
 
 WIDTH, HEIGHT, SAMPLES = 4, 3, 16
 PLANET_M, TOP_M = 6360e3, 6460e3

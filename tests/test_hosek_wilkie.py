@@ -24,7 +24,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
-from scatter_jax import hosek_wilkie as hw  # noqa: E402
+from scatter_jax.sky import hosek_wilkie as hw  # noqa: E402
 
 
 def _direction(elevation_deg, azimuth_deg):

@@ -15,7 +15,7 @@ from scipy import integrate
 
 import scatter_jax as sj
 from fitting import relative_rmse
-from scatter_jax._intersect import ray_cone, ray_sphere
+from scatter_jax.geometry._intersect import ray_cone, ray_sphere
 
 BETA, ABSORPTION, G = 0.015, 0.002, 0.55
 BOX = {"camera": {"position": [0, -120, 10], "look_at": [0, 0, 0], "fov_y_deg": 40, "width": 6, "height": 5},

@@ -21,8 +21,10 @@ import pytest
 
 import scatter_jax
 from helpers import central_difference, composite_gauss_legendre, relative_rmse
-from scatter_jax import multiple_lut, skylight
-from scatter_jax.pathtrace import pathtrace_layers
+from scatter_jax.multiple import _methods as multiple_methods
+from scatter_jax.multiple import _lut as multiple_lut
+from scatter_jax.multiple import _skylight as skylight
+from scatter_jax.integrate._pathtrace import pathtrace_layers
 from test_march import phase_np
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -315,7 +317,7 @@ def test_bounded_fog_under_atmosphere_gets_skylight_with_either_method():
     media = tuple(m.prepare() for m in scene.media)
 
     def kinds(options):  # traced abstractly: which sources, without computing their tables
-        sources = jax.eval_shape(lambda: multiple_lut.build(scene, media, options))
+        sources = jax.eval_shape(lambda: multiple_methods.lut_sources(scene, media, options))
         return sorted(type(s).__name__ for s in sources)
 
     assert kinds(scene.options.multiple) == ["AltitudeSource", "VoxelSource"]
@@ -345,7 +347,7 @@ def _tiny_sky_with_fog():
 
 
 def test_gradients_match_finite_differences_and_do_not_recompile():
-    from scatter_jax.render import trace_count
+    from scatter_jax.pipeline._render import trace_count
 
     base = scatter_jax.load_scene(_tiny_sky_with_fog(), dtype=jnp.float64)
 
@@ -370,8 +372,8 @@ def test_orders_one_builds_nothing_and_orders_two_drops_the_series():
     scene = scatter_jax.load_scene(doc, dtype=jnp.float64)
     media = tuple(m.prepare() for m in scene.media)
     options = scene.options.multiple
-    assert multiple_lut.build(scene, media, dataclasses.replace(options, orders=1)) == []
-    table = jax.jit(lambda media, orders: multiple_lut.build(
+    assert multiple_methods.lut_sources(scene, media, dataclasses.replace(options, orders=1)) == []
+    table = jax.jit(lambda media, orders: multiple_methods.lut_sources(
         scene, media, dataclasses.replace(options, orders=orders))[0].sky.lut.tables[-1], static_argnums=1)
     full, second = table(media, 0), table(media, 2)
     assert np.all(np.asarray(full[..., 0, :]) >= np.asarray(second[..., 0, :]))
@@ -396,7 +398,7 @@ def test_positional_lights_in_height_fog_under_the_lut_method_warn():
     naming the light and the medium; the default method, and a box fog's lights, do not."""
     import warnings
 
-    from scatter_jax.scene import with_render_options
+    from scatter_jax.scene._parse import with_render_options
 
     def said(load):
         with warnings.catch_warnings(record=True) as caught:
@@ -426,7 +428,7 @@ def test_positional_lights_in_height_fog_under_the_lut_method_warn():
 
 
 def test_cli_prints_the_warning_as_one_line(capsys, monkeypatch, tmp_path):
-    from scatter_jax import cli
+    from scatter_jax.cli import _render as cli
 
     (tmp_path / "street.json").write_text(json.dumps(_street_document(4, 3)))
     monkeypatch.chdir(tmp_path)

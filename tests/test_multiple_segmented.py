@@ -18,8 +18,9 @@ import pytest
 
 import scatter_jax
 from helpers import central_difference, pinhole_directions, relative_error
-from scatter_jax import multiple, multiple_segmented as ms
-from scatter_jax.pathtrace import pathtrace_layers
+from scatter_jax import multiple
+from scatter_jax.multiple import _segmented as ms
+from scatter_jax.integrate._pathtrace import pathtrace_layers
 
 WIDTH, HEIGHT = 16, 12
 REFERENCE_NOISE_CEILING = 0.02
@@ -75,16 +76,16 @@ def test_phase_legendre_coefficients():
     l = np.arange(9)
     coefficients = jax.jit(lambda phase: ms.phase_legendre_coefficients(phase, jnp.float64, degree=8))
     for g in (0.0, 0.5, 0.8, -0.3):
-        hg = coefficients(scatter_jax.phase.HenyeyGreensteinPhase(g=jnp.asarray(g)))
+        hg = coefficients(scatter_jax.media._phase.HenyeyGreensteinPhase(g=jnp.asarray(g)))
         np.testing.assert_allclose(hg, (2 * l + 1) * g ** l / (4 * math.pi), atol=1e-12)
     # Rayleigh is exactly P_0 + P_2/2 times 1/(4π); the series reproduces it.
-    rayleigh = coefficients(scatter_jax.phase.RayleighPhase())
+    rayleigh = coefficients(scatter_jax.media._phase.RayleighPhase())
     expected = np.zeros(l.shape)
     expected[0], expected[2] = 1 / (4 * math.pi), 0.5 / (4 * math.pi)
     np.testing.assert_allclose(rayleigh, expected, atol=1e-13)
     # Cornette–Shanks: its mean cosine, 3g(4 + g²)/(5(2 + g²)), is p_1·4π/3.
     g = 0.7
-    cs = coefficients(scatter_jax.phase.CornetteShanksPhase(g=jnp.asarray(g)))
+    cs = coefficients(scatter_jax.media._phase.CornetteShanksPhase(g=jnp.asarray(g)))
     assert float(cs[1]) * 4 * math.pi / 3 == pytest.approx(3 * g * (4 + g * g) / (5 * (2 + g * g)), rel=1e-9)
     assert float(cs[0]) == pytest.approx(1 / (4 * math.pi), rel=1e-10)
 
@@ -120,12 +121,12 @@ def test_delta_m_phase():
     """δ-M of HG g: f = g^{L+1}; the scaled moments (g^l − f)/(1 − f) reproduce the phase's moments l ≤ L as
     f + (1 − f)χ'_l; isotropic and Rayleigh phases (no moments above 2) have f = 0 and are unchanged."""
     for g in (0.0, 0.5, 0.8):
-        p_k, chi_k, f = ms.delta_m_phase(scatter_jax.phase.HenyeyGreensteinPhase(g=jnp.asarray(g)), jnp.float64)
+        p_k, chi_k, f = ms.delta_m_phase(scatter_jax.media._phase.HenyeyGreensteinPhase(g=jnp.asarray(g)), jnp.float64)
         assert float(f) == pytest.approx(g ** (ms.SH_DEGREE + 1), abs=1e-12)
         degrees = np.concatenate([[l] * (2 * l + 1) for l in range(ms.SH_DEGREE + 1)])
         np.testing.assert_allclose(f + (1 - f) * np.asarray(chi_k), g ** degrees, atol=1e-12)
         np.testing.assert_allclose(p_k, np.asarray(chi_k) * (2 * degrees + 1) / (4 * np.pi), atol=1e-14)
-    _, chi_k, f = ms.delta_m_phase(scatter_jax.phase.RayleighPhase(), jnp.float64)
+    _, chi_k, f = ms.delta_m_phase(scatter_jax.media._phase.RayleighPhase(), jnp.float64)
     assert float(f) == pytest.approx(0.0, abs=1e-13)
     assert float(chi_k[4]) == pytest.approx(0.1, abs=1e-12)
 
@@ -233,7 +234,7 @@ def test_orders_resolved_at_load_and_thin_fog_builds_nothing():
     assert ms.build(thin, thin.media, thin.options.multiple) == []
     np.testing.assert_array_equal(scatter_jax.render(thin), scatter_jax.render(thin, scattering="single"))
     # Render-option overrides resolve again (from the same media).
-    assert scatter_jax.scene.with_render_options(thick, samples=16).options.multiple.resolved == \
+    assert scatter_jax.scene._parse.with_render_options(thick, samples=16).options.multiple.resolved == \
         thick.options.multiple.resolved
 
 

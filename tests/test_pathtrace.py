@@ -17,8 +17,8 @@ import numpy as np
 import pytest
 
 import scatter_jax
-from scatter_jax import pathtrace as pt
-from scatter_jax.phase import CornetteShanksPhase, HenyeyGreensteinPhase, IsotropicPhase, RayleighPhase
+from scatter_jax.integrate import _pathtrace as pt
+from scatter_jax.media._phase import CornetteShanksPhase, HenyeyGreensteinPhase, IsotropicPhase, RayleighPhase
 
 BOX_FOG = {
     "camera": {"position": [0, -120, 10], "look_at": [0, 0, 0], "up": [0, 0, 1], "fov_y_deg": 50,

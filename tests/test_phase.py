@@ -19,8 +19,7 @@ import pytest
 from scipy.integrate import romb
 
 from helpers import composite_gauss_legendre
-from scatter_jax.phase import (CornetteShanksPhase, HenyeyGreensteinPhase, IsotropicPhase,
-                               RayleighPhase)
+from scatter_jax.media._phase import CornetteShanksPhase, HenyeyGreensteinPhase, IsotropicPhase, RayleighPhase
 
 HG_GS = (-0.999, -0.9, -0.5, 0.0, 0.5, 0.9, 0.999)
 CS_GS = (-0.75, -0.5, 0.0, 0.5, 0.9, 0.99)

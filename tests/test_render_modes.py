@@ -74,7 +74,7 @@ def test_sun_disk_radiance():
 
 
 def test_blue_noise_has_little_low_frequency_energy():
-    from scatter_jax import noise
+    from scatter_jax.post import _noise as noise
 
     def low_frequency_fraction(x):
         power = np.abs(np.fft.fft2(x - x.mean())) ** 2
@@ -91,7 +91,7 @@ def test_blue_noise_has_little_low_frequency_energy():
 
 
 def test_jitter_offsets_stay_below_one_step_and_frames_shift():
-    from scatter_jax import noise
+    from scatter_jax.post import _noise as noise
 
     for kind in ("bayer", "white", "blue"):
         texture = noise.jitter_texture(kind, 37, 70, seed=1, frame=3)

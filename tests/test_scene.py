@@ -7,7 +7,7 @@ import jax.numpy as jnp
 import pytest
 
 import scatter_jax as sj
-from scatter_jax._schema import SceneError, set_key_path, split_key_path
+from scatter_jax.schema._schema import SceneError, set_key_path, split_key_path
 
 BOX = {
     "camera": {"position": [0, -120, 10], "look_at": [0, 0, 0], "up": [0, 0, 1],

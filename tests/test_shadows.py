@@ -14,11 +14,11 @@ import pytest
 
 import scatter_jax
 from helpers import central_difference, relative_error
-from scatter_jax import shadows
-from scatter_jax.geometry import occluded
-from scatter_jax.march import march_ray
-from scatter_jax.pathtrace import pathtrace_layers
-from scatter_jax.shadows import build_shadow_maps as _build_shadow_maps
+from scatter_jax.lights import _shadow_maps as shadows
+from scatter_jax.geometry._surfaces import occluded
+from scatter_jax.integrate._march import march_ray
+from scatter_jax.integrate._pathtrace import pathtrace_layers
+from scatter_jax.lights._shadow_maps import build_shadow_maps as _build_shadow_maps
 
 F64 = jnp.float64
 build_shadow_maps = eqx.filter_jit(_build_shadow_maps)
@@ -261,7 +261,7 @@ def test_shadowed_fog_matches_the_path_tracer():
 def test_shadow_map_resolution_is_checked_and_the_street_rho_override_works(tmp_path):
     with pytest.raises(scatter_jax.SceneError, match=r"lights\[0\]\.shadow_map_resolution: 4 is below 8 texels"):
         scatter_jax.load_scene(_doc([dict(LIGHTS["spot"], shadow_map_resolution=4)], CASTERS))
-    from scatter_jax._schema import set_key_path
+    from scatter_jax.schema._schema import set_key_path
     from conftest import scene_document
 
     for key in ("media[0].rho", "media.0.rho"):

@@ -9,7 +9,7 @@ import pytest
 
 import scatter_jax as sj
 from fitting.targets import hosek_wilkie_target, parse_hosek_spec
-from scatter_jax import hosek_wilkie
+from scatter_jax.sky import hosek_wilkie
 
 SUN = [0.0, math.cos(math.radians(30)), math.sin(math.radians(30))]
 SCENE = {

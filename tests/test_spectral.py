@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from scatter_jax import spectral
+from scatter_jax.post import _spectral as spectral
 
 RGB_DEFAULT_RAYLEIGH = np.array([5.802e-6, 13.558e-6, 33.1e-6])  # Bruneton / Hillaire, m^-1
 N_STD = 2.546899e25  # m^-3, 288.15 K, 101325 Pa

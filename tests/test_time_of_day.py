@@ -13,9 +13,11 @@ import numpy as np
 import pytest
 
 import scatter_jax
-from scatter_jax import SceneError, io, solar
-from scatter_jax.render import render_layers, trace_count
-from scatter_jax.sequence import render_sequence, scene_at, sequence_hours
+from scatter_jax import SceneError
+from scatter_jax import io
+from scatter_jax.lights import _solar as solar
+from scatter_jax.pipeline._render import render_layers, trace_count
+from scatter_jax.pipeline._sequence import render_sequence, scene_at, sequence_hours
 
 from conftest import scene_document
 
@@ -247,7 +249,7 @@ def test_night_gradients_are_finite(load_scene):
 # In-process (`cli.main` exits like the installed command) so that each case does not pay for importing JAX.
 
 def run_cli(capsys, monkeypatch, cwd, *args):
-    from scatter_jax import cli
+    from scatter_jax.cli import _render as cli
 
     monkeypatch.chdir(cwd)
     with pytest.raises(SystemExit) as exit_info:

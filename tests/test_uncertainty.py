@@ -21,7 +21,7 @@ import pytest
 
 import scatter_jax as sj
 from fitting import uncertainty as U
-from scatter_jax.io import write_exr
+from scatter_jax.io._images import write_exr
 
 ROOT = Path(__file__).resolve().parents[1]
 SMALL = {

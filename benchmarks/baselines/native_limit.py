@@ -2,7 +2,7 @@ r"""The native limit: the project's box-fog arithmetic as one fused loop (numba,
 
 The benchmark asks for the project's achieved segment evaluations per second (rays × segments / time) against
 a native loop of the same arithmetic on the same machine. `march_box_fog` does, per ray and per segment, what
-`scatter_jax.march.march_ray` does for a scene of one box fog lit by directional lights:
+`scatter_jax.integrate._march.march_ray` does for a scene of one box fog lit by directional lights:
 
 - the view interval: a slab test against the box, both ends clipped into [near, min(far, near +
   `MAX_RAY_LENGTH_M`)], cut into `samples` segments at the same fractions (`linspace(0, 1, samples + 1)`);
@@ -32,8 +32,8 @@ import time
 import numba
 import numpy as np
 
-from scatter_jax.march import MAX_RAY_LENGTH_M
-from scatter_jax.phase import HenyeyGreensteinPhase, IsotropicPhase
+from scatter_jax.integrate._march import MAX_RAY_LENGTH_M
+from scatter_jax.media._phase import HenyeyGreensteinPhase, IsotropicPhase
 
 _TINY_DIRECTION = 1e-20
 
@@ -275,7 +275,7 @@ def _kernel(dtype):
 
 def box_fog_inputs(scene):
     """The kernel's arguments (NumPy, in the scene's dtype) from a parsed box-fog scene."""
-    from scatter_jax.media import BoxFog
+    from scatter_jax.media._media import BoxFog
     if len(scene.media) != 1 or not isinstance(scene.media[0], BoxFog):
         raise ValueError("native_limit: a scene with exactly one box_fog medium")
     fog = scene.media[0]
@@ -324,7 +324,7 @@ def _padded(args):
 
 def march_box_fog(scene, samples=None, simd=False):
     """Radiance (H, W, c) of a box-fog scene by the native loop; `samples` overrides render.samples."""
-    from scatter_jax.scene import with_render_options
+    from scatter_jax.scene._parse import with_render_options
     if samples is not None:
         scene = with_render_options(scene, samples=int(samples))
     args, (height, width) = box_fog_inputs(scene)
@@ -381,7 +381,7 @@ def compare_speed(document, samples=256, width=320, height=180, repeats=5, chunk
     import jax
     import jax.numpy as jnp
     import scatter_jax as sj
-    from scatter_jax.scene import with_render_options
+    from scatter_jax.scene._parse import with_render_options
     document = copy.deepcopy(document)
     document["camera"].update(width=width, height=height)
     scene = with_render_options(sj.load_scene(document, dtype=jnp.float32), samples=samples)

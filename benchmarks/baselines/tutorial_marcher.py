@@ -28,7 +28,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
-from scatter_jax.march import MAX_RAY_LENGTH_M
+from scatter_jax.integrate._march import MAX_RAY_LENGTH_M
 
 VIEW_TRANSMITTANCE_FORMS = ("midpoint", "segment_end")
 

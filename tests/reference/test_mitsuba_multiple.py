@@ -29,7 +29,7 @@ from .mitsuba_scenes import require_mitsuba  # noqa: E402
 mi = require_mitsuba()  # skips the module where mitsuba or its scalar_rgb variant is missing
 
 import scatter_jax  # noqa: E402
-from scatter_jax.pathtrace import pathtrace_layers  # noqa: E402
+from scatter_jax.integrate._pathtrace import pathtrace_layers  # noqa: E402
 
 from .mitsuba_scenes import box_fog_doc, mean_difference, relative_rmse, render_mitsuba  # noqa: E402
 

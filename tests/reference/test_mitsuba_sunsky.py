@@ -1,4 +1,4 @@
-"""`scatter_jax.hosek_wilkie.radiance` against Mitsuba 3's `sunsky` emitter (scalar_rgb, sky only).
+"""`scatter_jax.sky.hosek_wilkie.radiance` against Mitsuba 3's `sunsky` emitter (scalar_rgb, sky only).
 
 What Mitsuba 3.9.1 computes (include/mitsuba/render/sunsky.h, src/emitters/sunsky.cpp): in RGB variants it
 loads `sky_params_rgb` / `sky_rad_rgb` from `data/sunsky/sunsky_datasets.bin` (the same RGB tables as ours, no
@@ -33,7 +33,7 @@ except Exception as error:  # noqa: BLE001 - a build without the variant
 
 import jax.numpy as jnp  # noqa: E402
 
-from scatter_jax import hosek_wilkie as hw  # noqa: E402
+from scatter_jax.sky import hosek_wilkie as hw  # noqa: E402
 
 TOLERANCE = 1e-3  # max relative deviation after the fitted scale
 SCALE_TOLERANCE = 1e-5  # the fitted scale vs sky_scale / 106.75

@@ -1,0 +1,227 @@
+r"""The ray-marcher for single scattering (the paper's Eq. 3–4, 7 and Algorithm 4.1).
+
+Along a view ray $\mathbf x(t) = \mathbf o + t\mathbf d$ the radiance is
+$L = \int T(t)\,S(t)\,dt + T(t_{end}) L_{background}$ with the source
+$S = \sum_{lights} E_l\,T_l(\mathbf x)\sum_{c} \beta_c\rho_c(\mathbf x)\,p_c(\mathbf d\cdot\mathbf l)$ and
+$T(t) = \exp(-\int_0^t \sigma_t)$ (the paper's Eq. 3, with its garbled inner bounds read as camera → x').
+
+Each medium's interval on the ray (clipped to the near plane, the far plane and the ground) is split into
+`samples` segments of its own, so a 100 m fog box inside a 2000 km atmosphere path is sampled as finely as the
+sky; the segments of all media are merged into one sorted partition of the ray. Within a segment, source and
+extinction are taken constant at one point (its centre, or a jittered point) and integrated exactly:
+$\int_0^{\Delta} T_0 e^{-\sigma_t s} S\,ds = T_0\,S\,(1 - e^{-\sigma_t\Delta})/\sigma_t$.
+A `lax.scan` runs over the segments with (transmittance, radiance) as its carry.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from scatter_jax.geometry._surfaces import first_hit, lambertian_radiance
+from scatter_jax.lights._lights import equiangular_fractions
+
+# Media unbounded along a ray (height fog, plane-parallel atmosphere at the horizon) end this far from the
+# camera unless `camera.far` says otherwise; beyond it a near-ground path's optical depth exceeds 10.
+MAX_RAY_LENGTH_M = 2.0e6
+
+
+def segment_mean_transmittance(y):
+    """(1 − e^{−y})/y: the mean transmittance over a segment of optical depth y (so ∫T ds = length · T₀ · this),
+    stable at y → 0 (series) and with finite gradients on both branches."""
+    small = y < 1e-4
+    y_safe = jnp.where(small, 1.0, y)
+    return jnp.where(small, 1.0 - 0.5 * y + y * y / 6.0, -jnp.expm1(-y_safe) / y_safe)
+
+
+def light_transmittance(media, position, to_light, distance=None):
+    """T (c,) from `position` toward a light through every medium: to infinity for a directional light
+    (`distance` None; 0 in the planet's shadow), over `distance` metres for a point or spot light."""
+    optical_depth = 0.0
+    blocked = jnp.asarray(False)
+    for medium in media:
+        if distance is None:
+            columns = medium.columns_toward(position, to_light)
+            blocked = blocked | medium.blocks_light(position, to_light)
+        else:
+            columns = medium.columns_between(position, to_light, distance)
+        for (beta, absorption, _), column in zip(medium.components(), columns):
+            optical_depth = optical_depth + (beta + absorption) * column
+    return jnp.where(blocked, 0.0, jnp.exp(-optical_depth))
+
+
+def _light_source(media, densities, light, position, direction, directional_weights):
+    """Σ_c β_c ρ_c p_c(cos θ) · E · T_light at one point, for one light."""
+    if light.positional:
+        to_light, irradiance, distance = light.arriving(position)
+        transmittance = light_transmittance(media, position, to_light, distance)
+        weights = [tuple(None if phase is None else beta * phase.between(direction, to_light)
+                         for beta, _, phase in m.components())
+                   for m in media]
+    else:
+        to_light, irradiance = light.to_light, light.irradiance
+        transmittance = light_transmittance(media, position, to_light)
+        weights = directional_weights
+    scattered = 0.0
+    for rho, component_weights in zip(densities, weights):
+        for density, weight in zip(rho, component_weights):
+            if weight is not None:
+                scattered = scattered + weight * density
+    return irradiance * transmittance * scattered
+
+
+def segment_boundaries(media, lights, origin, direction, t_near, t_end, samples, clip_to_media=True,
+                        extra_intervals=()):
+    """Sorted boundaries of all media's and positional lights' segments: ((K + P + E)·(samples + 1),).
+
+    Each point or spot light's chord is split equiangularly as seen from the light; each of
+    `extra_intervals` ((t0, t1) pairs: where a multiple-scattering source lives that neither a medium's nor a
+    light's interval covers finely, `multiple.MultipleSource.view_intervals`) evenly.
+
+    `clip_to_media=False` marches every medium over the whole near–far range instead (the paper's baseline
+    before its interval reduction, sec. III.C; for benchmarks).
+    """
+    fractions = jnp.linspace(0.0, 1.0, samples + 1, dtype=origin.dtype)
+    pieces = []
+    for medium in media:
+        if clip_to_media:
+            t0, t1 = medium.view_interval(origin, direction)
+        else:
+            t0, t1 = t_near, t_end
+        # Clip both ends into [t_near, t_end]: an interval that is empty or lies beyond the end collapses to
+        # zero-length segments inside the marched range (left past t_end, the merged partition would march the
+        # other media beyond the ground or the far plane up to it).
+        t0 = jnp.minimum(jnp.maximum(t0, t_near), t_end)
+        t1 = jnp.minimum(jnp.maximum(t1, t0), t_end)
+        if medium.sample_spacing == "dense_low":
+            # Crowd samples quadratically toward the lower (denser) end of the interval.
+            descending = medium.altitude(origin + t1 * direction) < medium.altitude(origin + t0 * direction)
+            warped = jnp.where(descending, 1.0 - (1.0 - fractions) ** 2, fractions ** 2)
+        else:
+            warped = fractions
+        pieces.append(t0 + (t1 - t0) * warped)
+    for light in lights:
+        if light.positional:
+            t0, t1 = light.interval(origin, direction) if clip_to_media else (t_near, t_end)
+            t0 = jnp.minimum(jnp.maximum(t0, t_near), t_end)
+            t1 = jnp.minimum(jnp.maximum(t1, t0), t_end)
+            pieces.append(equiangular_fractions(origin, direction, light.centre(), t0, t1, fractions))
+    for t0, t1 in extra_intervals:
+        t0 = jnp.minimum(jnp.maximum(t0, t_near), t_end)
+        t1 = jnp.minimum(jnp.maximum(t1, t0), t_end)
+        pieces.append(t0 + (t1 - t0) * fractions)
+    if len(pieces) == 1:
+        return pieces[0]
+    return jnp.sort(jnp.concatenate(pieces))
+
+
+def march_ray(media, lights, origin, direction, t_near, t_far, jitter, samples, sky=None, clip_to_media=True,
+              multiple=None, geometry=(), shadow_maps=None):
+    """Single-scattered radiance along one ray.
+
+    **Arguments:** `media`, `lights`: tuples of prepared media and lights; `origin`, `direction` (3,), unit
+    direction; `t_near`, `t_far`: the marched range (m); `jitter`: where in each segment the source is
+    evaluated, in [0, 1) (0.5 = the centre); `samples`: segments per medium (static); `sky`: a prepared sky
+    seen by rays that leave the scene, lit by the first light, or None; `multiple`: a
+    `multiple.MultipleSource` whose orders ≥ 2 are added to the source, or None (single scattering);
+    `geometry`: a tuple of opaque surfaces (geometry.py) that stop the ray, lit as Lambertian reflectors;
+    `shadow_maps`: per light a `shadows.ShadowMap` (its in-scattering is zero where the map says shadow) or
+    None, or None for no shadows at all (both static in structure: no surfaces, no shadow code).
+
+    **Returns:** `(in_scattered (c,), transmittance (c,), depth, attenuated_background (c,))`: the radiance
+    scattered into the ray (the input irradiance's units per sr), the view transmittance to the end of the
+    ray, the distance to the ground or a surface (inf where none is hit), and the background (ground,
+    surfaces, sky, the sun's
+    disk) times that transmittance; their sum is the ray's radiance. A blur treats the first part only.
+    """
+    t_ground = jnp.asarray(jnp.inf, origin.dtype)
+    for medium in media:
+        t_ground = jnp.minimum(t_ground, medium.ground_distance(origin, direction))
+    t_surface = jnp.asarray(jnp.inf, origin.dtype)
+    if geometry:
+        t_surface, surface_normal, surface_albedo = first_hit(geometry, origin, direction)
+    t_end = jnp.minimum(jnp.minimum(jnp.minimum(t_far, t_ground), t_surface), t_near + MAX_RAY_LENGTH_M)
+    extra = () if multiple is None else multiple.view_intervals(origin, direction)
+    boundaries = segment_boundaries(media, lights, origin, direction, t_near, t_end, samples, clip_to_media,
+                                     extra)
+
+    # The phase of each (light, medium component) is constant along the ray for directional lights.
+    weights = []
+    for light in lights:
+        if light.positional:
+            weights.append(None)
+            continue
+        weights.append([tuple(None if phase is None else beta * phase.between(direction, light.to_light)
+                              for beta, _, phase in m.components())
+                        for m in media])
+
+    channels = media[0].components()[0][0].shape[0]
+    dtype = origin.dtype
+
+    maps = shadow_maps if shadow_maps is not None else (None,) * len(lights)
+    segments = (boundaries[:-1], boundaries[1:])
+    if multiple is not None:
+        # Orders ≥ 2 are looked up in their tables for every sample before the scan (vectorised) and enter
+        # it as a scanned input: a table lookup inside the loop body splits XLA's fused CPU loop (measured:
+        # 3× the single-scattering march; this way +1×).
+        t_a, t_b = segments
+        positions = origin + (t_a + jitter * (t_b - t_a))[:, None] * direction
+        densities = jax.vmap(lambda x: tuple(medium.densities(x) for medium in media))(positions)
+        segments = segments + (multiple.ray_source(positions, direction, densities),)
+
+    def step(carry, segment):
+        transmittance, radiance = carry
+        t_a, t_b = segment[:2]
+        length = t_b - t_a
+        position = origin + (t_a + jitter * length) * direction
+        extinction = jnp.zeros((channels,), dtype)
+        densities = []
+        for medium in media:
+            rho = medium.densities(position)
+            densities.append(rho)
+            for (beta, absorption, _), density in zip(medium.components(), rho):
+                extinction = extinction + (beta + absorption) * density
+        source = jnp.zeros((channels,), dtype)
+        for light, directional_weights, shadow_map in zip(lights, weights, maps):
+            contribution = _light_source(media, densities, light, position, direction, directional_weights)
+            if shadow_map is not None:
+                contribution = contribution * shadow_map.visibility(position)
+            source = source + contribution
+        if multiple is not None:
+            source = source + segment[2]
+        optical_depth = extinction * length
+        radiance = radiance + transmittance * source * length * segment_mean_transmittance(optical_depth)
+        transmittance = transmittance * jnp.exp(-optical_depth)
+        return (transmittance, radiance), None
+
+    init = (jnp.ones((channels,), dtype), jnp.zeros((channels,), dtype))
+    (transmittance, radiance), _ = jax.lax.scan(step, init, segments)
+
+    hits_surface = jnp.isfinite(t_surface) & (t_surface <= t_far) & (t_surface < t_ground)
+    hits_ground = jnp.isfinite(t_ground) & (t_ground <= t_far) & ~hits_surface
+    background = jnp.zeros((channels,), dtype)
+
+    def transmittance_to_light(x, to_light, distance):
+        return light_transmittance(media, x, to_light, distance)
+
+    if geometry:
+        point = origin + jnp.where(hits_surface, t_surface, 0.0) * direction
+        lit = lambertian_radiance(point, surface_normal, surface_albedo, lights, shadow_maps,
+                                  transmittance_to_light)
+        background = background + jnp.where(hits_surface, lit, 0.0)
+    for medium in media:
+        if hasattr(medium, "ground_albedo"):
+            point = origin + jnp.where(hits_ground, t_ground, 0.0) * direction
+            normal = medium.ground_normal(point)
+            # Lit like the surfaces (and shadowed by the boxes and heightfields, where there are any).
+            lit = lambertian_radiance(point, normal, medium.ground_albedo, lights, shadow_maps,
+                                      transmittance_to_light)
+            background = background + jnp.where(hits_ground, lit, 0.0)
+    escapes = ~jnp.isfinite(t_ground) & ~jnp.isfinite(t_far) & ~hits_surface
+    for light in lights:
+        if not light.positional:
+            background = background + jnp.where(escapes, light.disk_radiance(direction), 0.0)
+    if sky is not None:
+        background = background + jnp.where(escapes, sky.radiance(direction, lights[0].to_light), 0.0)
+    depth = jnp.where(hits_ground, t_ground, jnp.where(hits_surface, t_surface, jnp.inf))
+    return radiance, transmittance, depth, transmittance * background

@@ -1,0 +1,31 @@
+"""lights"""
+
+from ._lights import SUN_IRRADIANCE_RGB as SUN_IRRADIANCE_RGB
+from ._lights import Light as Light
+from ._lights import DirectionalLight as DirectionalLight
+from ._lights import PointLight as PointLight
+from ._lights import SpotLight as SpotLight
+from ._lights import equiangular_fractions as equiangular_fractions
+from ._shadow_maps import DEFAULT_RESOLUTION as DEFAULT_RESOLUTION
+from ._shadow_maps import BIAS_TEXELS as BIAS_TEXELS
+from ._shadow_maps import ShadowMap as ShadowMap
+from ._shadow_maps import OrthographicShadowMap as OrthographicShadowMap
+from ._shadow_maps import PerspectiveShadowMap as PerspectiveShadowMap
+from ._shadow_maps import CubeShadowMap as CubeShadowMap
+from ._shadow_maps import build_shadow_map as build_shadow_map
+from ._shadow_maps import build_shadow_maps as build_shadow_maps
+from ._shadow_maps import shadow_casters as shadow_casters
+from ._solar import DEFAULT_DATE as DEFAULT_DATE
+from ._solar import DEFAULT_LATITUDE_DEG as DEFAULT_LATITUDE_DEG
+from ._solar import parse_clock as parse_clock
+from ._solar import format_clock as format_clock
+from ._solar import parse_date as parse_date
+from ._solar import julian_day as julian_day
+from ._solar import SolarCoordinates as SolarCoordinates
+from ._solar import solar_coordinates as solar_coordinates
+from ._solar import sun_enu as sun_enu
+from ._solar import elevation_azimuth_deg as elevation_azimuth_deg
+from ._solar import SunClock as SunClock
+from ._solar import parse_time_section as parse_time_section
+from ._solar import sun_light_index as sun_light_index
+from ._solar import set_sun_in_document as set_sun_in_document

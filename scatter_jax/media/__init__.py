@@ -1,0 +1,29 @@
+"""media"""
+
+from ._grid_fog import COLUMN_TABLE_REFINEMENT as COLUMN_TABLE_REFINEMENT
+from ._grid_fog import corner_table as corner_table
+from ._grid_fog import trilinear as trilinear
+from ._grid_fog import GridFog as GridFog
+from ._grid_fog import attach_lights as attach_lights
+from ._media import UNBOUNDED_COLUMN as UNBOUNDED_COLUMN
+from ._media import Medium as Medium
+from ._media import BoxFog as BoxFog
+from ._media import HeightFog as HeightFog
+from ._media import EarthAtmosphere as EarthAtmosphere
+from ._phase import HG_G_RANGE as HG_G_RANGE
+from ._phase import CORNETTE_SHANKS_G_RANGE as CORNETTE_SHANKS_G_RANGE
+from ._phase import Phase as Phase
+from ._phase import IsotropicPhase as IsotropicPhase
+from ._phase import RayleighPhase as RayleighPhase
+from ._phase import HenyeyGreensteinPhase as HenyeyGreensteinPhase
+from ._phase import CornetteShanksPhase as CornetteShanksPhase
+from ._transmittance import LUT_ALTITUDE_SIZE as LUT_ALTITUDE_SIZE
+from ._transmittance import LUT_COS_ZENITH_SIZE as LUT_COS_ZENITH_SIZE
+from ._transmittance import LUT_QUADRATURE_NODES as LUT_QUADRATURE_NODES
+from ._transmittance import LOG_OFFSET_M as LOG_OFFSET_M
+from ._transmittance import exponential_column as exponential_column
+from ._transmittance import tent_cumulative as tent_cumulative
+from ._transmittance import tent_density as tent_density
+from ._transmittance import slant_column as slant_column
+from ._transmittance import ColumnDensityLUT as ColumnDensityLUT
+from ._transmittance import build_column_lut as build_column_lut

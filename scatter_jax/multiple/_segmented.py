@@ -1,0 +1,901 @@
+r"""Multiple scattering, the "segmented" method: the paper's sec. III.B (Eq. 7–9) on a voxel grid of a bounded
+medium (`BoxFog`, `GridFog`), with δ-M scaling (Wiscombe 1977) and Nakajima & Tanaka's (1988) single-scattering
+correction for forward-peaked phases.
+
+**The transport it discretises.** Write $J_v(\mathbf x, \boldsymbol\omega)$ for the radiance emitted per metre by
+order v (light scattered v times, propagating along ω), $S_v = J_v/\sigma_s$ for the in-scattered radiance per
+unit scattering coefficient. Order v + 1 is order v's emission carried through the medium and scattered once
+more; the radiance arriving at x is a volume integral over the emitters y:
+
+$$S_{v+1}(\mathbf x, \boldsymbol\omega) = \int dV_y\; p(\boldsymbol\omega\cdot\boldsymbol\omega_{yx})\,
+  \frac{T(\mathbf x, \mathbf y)\,J_v(\mathbf y, \boldsymbol\omega_{yx})}{|\mathbf x - \mathbf y|^2},
+  \qquad \boldsymbol\omega_{yx} = \frac{\mathbf x - \mathbf y}{|\mathbf x - \mathbf y|}.$$
+
+**Voxels.** The paper's segments of averaged density become `grid`³ voxels (cell-centred over the medium's box),
+each of volume V and averaged density. Voxel j acts on voxel i as a source of volume V (the paper's Eq. 7–8:
+order v gathers order v − 1 from its neighbours through the phase function and the transmittance between them,
+$T_{ij} = \exp(-\sigma_t\Delta x)$ with the minus sign that Eq. 8 drops). The kernel's size is the exact
+integral of $1/|\mathbf x_i - \mathbf y|^2$ over a ball of the voxel's volume (radius $a = (3V/4\pi)^{1/3}$),
+$K(d) = 2\pi a + \frac{\pi}{d}(a^2 - d^2)\ln\left|\frac{d + a}{d - a}\right|$ ($\to V/d^2$ far away), and the
+voxel's own ball contributes $\chi_l\,S(1 - e^{-\sigma_t a})/\sigma_t$ per degree (Funk–Hecke). The directions
+in which voxel i sees voxel j are not the centres' alone: a near voxel spans up to ±45°, so its angular terms
+are averaged over the source cube (`direction_products`, 3³ Gauss points weighted by the solid angle; cubes,
+unlike balls, cover every direction once). `neighbours` (the paper's M) limits the gather to the M nearest
+voxels (0 = all; the default, since in thin fog the far voxels matter as much as the near ones).
+
+**Directions: spherical harmonics of degree 3 in a fixed frame.** Each voxel's $S_v(\boldsymbol\omega)$ is
+$\sum_k s_k B_k(\boldsymbol\omega)$, $B_k$ the 16 real spherical harmonics l ≤ L = 3 scaled so that
+$\sum_m B_{lm}(\boldsymbol\omega)B_{lm}(\boldsymbol\omega') = P_l(\boldsymbol\omega\cdot\boldsymbol\omega')$
+(`angular_basis`). The phase, expanded in Legendre polynomials with coefficients $p_l$, is then
+$p(\boldsymbol\omega\cdot\boldsymbol\omega') = \sum_k p_{l(k)}B_k(\boldsymbol\omega)B_k(\boldsymbol\omega')$
+exactly (the addition theorem), so the gather is $s^{v+1}_k(i) = p_{l(k)}\sum_j \sigma_s(j)T_{ij}K_{ij}
+\sum_{k'}\langle B_kB_{k'}\rangle_{ij}\,s^v_{k'}(j)$ with no approximation in angle beyond the basis itself.
+The frame is the same for every voxel and light: directional, point and spot lights, and the flux of light
+scattered many times that leaves a box through its side faces, are all held alike (an earlier expansion about
+the light's axis, l ≤ 8, could not: it was 12% off at HG g = 0.8 and 29% seen from inside the box).
+
+**Forward peaks: δ-M.** 16 numbers cannot hold an HG g = 0.8 lobe. δ-M writes the phase as
+$f\,\delta(\boldsymbol\omega\cdot\boldsymbol\omega' - 1)/2\pi + (1 - f)\,p'$ with $f = \chi_{L+1}$ (the
+normalised moment of degree 4: g⁴ for HG, 0 for isotropic and Rayleigh scattering) and $p'$'s moments
+$\chi'_l = (\chi_l - f)/(1 - f)$, l ≤ L: the forward fraction f is light that goes on as if unscattered, and
+what remains is exactly representable (`delta_m_phase`). The orders are computed in the scaled medium,
+$\sigma_s' = (1 - f)\sigma_s$, $\sigma_t' = \sigma_t - f\sigma_s$, lit by the light attenuated with σ_t'.
+The view ray sees them through σ_s' T' = (1 − f) σ_s T e^{fβℓ} (ℓ the column from the point to the camera;
+the march applies σ_s T). Order 1 stays the marcher's exact single scattering; what δ-M's scaled beam adds
+to it — Nakajima & Tanaka's single scattering with the full phase and the scaled transmittances, less the
+exact one: the light scattered into the forward peak and then once toward the camera — is added to the
+source (`_forward_peak_factor`). Without that term the g = 0.8 boxes are 12–15% dark; with it they are within
+3% of the path tracer, seen from outside and from inside (docs/multiple_scattering.md).
+
+**The view ray** adds $\beta\rho(\mathbf x)\,[\sum_k B_k(-\mathbf d)\,c_k(\mathbf x) + \sum_{lights}
+p(\mathbf a\cdot(-\mathbf d))\,F(\mathbf x)]$: the coefficients c (orders ≥ 2, with the view's δ-M factor) are
+interpolated trilinearly to a `VIEW_UPSAMPLING`× finer grid (extrapolated linearly over the half voxel at the
+faces) and evaluated there toward the camera; the forward-peak factors F are computed on that grid; the march
+reads both at the nearest fine cell, for all of a ray's samples before its scan (see `march.march_ray`), and
+takes the phase at the ray's own scattering angle. Within a few fine cells of the camera, where the direction
+to the camera turns across a cell, the harmonics are evaluated with the ray's own direction instead
+(`SegmentedSource.ray_correction`: after the march, for the whole frame, and only where the camera is that
+close). Orders beyond the last computed one are added as a geometric series (`_geometric_tail`,
+`render.multiple.tail`).
+
+**Cost and memory.** For a homogeneous box an order is a convolution (any light), applied by FFTs
+(`_convolution_operator`; the kernels' mirror symmetries make their spectra real and cheap to tabulate); grid fog uses a gather over N = grid³ receivers × N (or M) sources, chunked with
+`lax.map` (`GATHER_PAIRS` pairs at once) and its geometry cached for all orders up to `CACHED_PAIR_TERMS`. The
+orders run in a Python loop (their number is static, `multiple.resolve_orders`). Everything is traced in β, g,
+ρ and the geometry: a fit compiles once. Grid fog: voxel densities are the averages of the trilinear profile
+(2³ Gauss points per voxel), and the transmittance between voxels takes the mean density of `COLUMN_POINTS`
+points on the segment (nearest voxel); box fog's is exact. Light exchanged between different media (a fog box
+inside the atmosphere) is not modelled: each bounded medium scatters its own light (the other media still
+attenuate the light reaching it).
+
+**Point and spot lights in a height fog** (which the altitude table of `multiple_lut` cannot hold): each gets a
+region, a box around its reach in which this method runs on the fog's own densities (`FogRegion`,
+`region_box`); the view march samples the box as finely as a medium (`SegmentedSource.view_intervals`) and
+reads the region's table at `REGION_READS_PER_RAY` points across it.
+"""
+
+from __future__ import annotations
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from scatter_jax.geometry._intersect import ray_box
+from scatter_jax.integrate._march import segment_mean_transmittance, light_transmittance
+from scatter_jax.geometry._surfaces import Ground
+from scatter_jax.media._grid_fog import GridFog
+from scatter_jax.media._media import BoxFog, HeightFog
+from scatter_jax.multiple._source import MultipleSource, medium_orders, region_orders
+
+# The degree L of the voxels' spherical-harmonic radiance: (L + 1)² = 16 numbers per voxel and channel. δ-M keeps
+# the phase's moments up to L and treats the rest of its forward peak as unscattered (`delta_m_phase`). L = 2 is
+# as good for directional light but 8% off the path tracer for HG g = 0.8 lit by a point or spot light (L = 3:
+# 3.6%); measured in docs/multiple_scattering.md.
+SH_DEGREE = 3
+# Gauss–Legendre nodes for the phase's Legendre coefficients (a g = 0.99 CS lobe needs ~100).
+PHASE_QUADRATURE_NODES = 256
+# The largest δ-M forward fraction f (1 − f divides the scaled moments).
+MAX_FORWARD_FRACTION = 0.95
+# Gauss–Legendre points per axis over a source voxel that give the directions in which it is seen.
+CUBE_NODES = 2
+# Receiver–source pairs evaluated at once in a gather (memory: pairs × (L + 1)⁴ numbers).
+GATHER_PAIRS = 1 << 16
+# Pair terms up to which the gather's geometry is computed once for all orders; above it, it is recomputed by
+# each order to bound memory.
+CACHED_PAIR_TERMS = 1 << 22
+# Fine cells per voxel and axis of the table the view march reads (nearest cell; see `SegmentedSource`). 3 and 4
+# are as close to the path tracer (the test boxes within ±0.6 points); 3 builds 2.4× fewer cells.
+VIEW_UPSAMPLING = 3
+# The radius (fine cells) around the camera within which the view ray's own direction is used
+# (`SegmentedSource.ray_correction`), and the Gauss–Legendre nodes over it. The integrand steps from cell to
+# cell: at fewer than 2 nodes a cell the boxes seen from inside moved by up to 1.4 points.
+NEAR_CAMERA_RADIUS_CELLS = 2.0
+NEAR_CAMERA_NODES = 4
+# Reads of the table per view ray at least (`SegmentedSource.ray_source`): consecutive march samples beyond that
+# share one (a fine cell spans several samples at 128 and more). 32 (a read per fine cell across the box) moved
+# the path-tracer test boxes by ≤ 0.04 points from 64 and saved 7 ms of 64 at 64×48; 16 moved them by 0.7.
+TABLE_READS_PER_RAY = 32
+# The largest ratio of successive orders the geometric tail extrapolates with (albedo-1 fog converges slowly).
+MAX_TAIL_RATIO = 0.98
+# Points on a voxel-to-voxel segment that average a grid fog's density for its transmittance.
+COLUMN_POINTS = 4
+
+
+def bounded(medium) -> bool:
+    """Whether this method serves the medium: an axis-aligned box of fog (box or grid fog)."""
+    return isinstance(medium, (BoxFog, GridFog))
+
+
+# --------------------------------------------------------------------------- positional lights in height fog
+# A point or spot light lights an unbounded fog (a height fog) only within its range; the altitude table of
+# `multiple_lut`, which holds the directional lights' multiple scattering there, cannot hold a light that is
+# not the same at every x, y. So the light's multiple scattering is computed by this method on a box around
+# its reach (a `FogRegion`): its range grown by `REGION_MARGIN` of the range on every side (light scattered
+# more than once spreads beyond the range), cut at the fog's top and at a ground plane under the light. The
+# fog's density varies in the box, so the voxels' densities are its averages and an order is a gather
+# (`_gather_operator`), as for grid fog; order 1 is averaged over `REGION_SUBVOXEL`³ points of each voxel, the
+# voxels being as wide as the lamp's cone. Light scattered more than once beyond the box is left out, and
+# the voxels are coarse near the lamp: against the path tracer (benchmarks/positional_height_fog.py,
+# benchmarks/results/positional_height_fog.md) the Fig. 10 street's fog around one lamp is 6% dark in the image
+# mean and 4.6% off in relative RMSE (single scattering: 29%, 18.7%), a fog of 0.06 m⁻¹ around a point light of
+# range 10 m 13% dark and 9.8% off (single: 69%, 53.5%). Its sweep: margins of 0.25–5 ranges (wider boxes have
+# coarser voxels; 1 range is the best compromise of the two scenes), a 12³ grid (within 0.03 of the mean at
+# 9–12× the cost), order 1 at the voxel centres only (the street 17% dark). A light whose `range` is far
+# beyond where its light matters gets a wide region of coarse voxels.
+REGION_MARGIN = 1.0
+REGION_SUBVOXEL = 4
+REGION_READS_PER_RAY = 64
+
+
+def serves_region(medium, light) -> bool:
+    """Whether this method adds `light`'s multiple scattering in the unbounded `medium` on a region."""
+    return isinstance(medium, HeightFog) and light.positional
+
+
+def region_box(medium, light, geometry=()):
+    """(box_min, box_max) (m) of the region of height fog `medium` lit by positional `light` (see above):
+    empty (box_min ≥ box_max on z) where the reach lies wholly above the fog's top or under the ground."""
+    reach = light.range_m * (1.0 + REGION_MARGIN)
+    box_min = light.position - reach
+    box_max = light.position + reach
+    top = jnp.minimum(box_max[2], medium.top_m)
+    bottom = box_min[2]
+    for surface in geometry:
+        if isinstance(surface, Ground):
+            # Light below the ground never reaches the fog the camera sees above it (and vice versa).
+            below = surface.height_m <= light.position[2]
+            bottom = jnp.where(below, jnp.maximum(bottom, surface.height_m), bottom)
+            top = jnp.where(below, top, jnp.minimum(top, surface.height_m))
+    return box_min.at[2].set(bottom), box_max.at[2].set(top)
+
+
+class FogRegion:
+    """An unbounded fog seen over a box (`region_box`), with the interface of the bounded media that
+    `build_medium` uses: `box_min`, `box_max`, `rho` (1: the density is the fog's own, ρ included),
+    `profile(points)` (density at points (..., 3)), `components()`, and the fog's own columns."""
+
+    def __init__(self, medium, box_min, box_max):
+        self.medium = medium
+        self.box_min = box_min
+        self.box_max = box_max
+        self.rho = jnp.ones((), box_min.dtype)
+
+    def components(self):
+        return self.medium.components()
+
+    def profile(self, points):
+        flat = points.reshape(-1, 3)
+        (density,) = jax.vmap(self.medium.densities)(flat)
+        return density.reshape(points.shape[:-1])
+
+    def columns_between(self, position, direction, distance):
+        return self.medium.columns_between(position, direction, distance)
+
+    def columns_toward(self, position, direction):
+        return self.medium.columns_toward(position, direction)
+
+
+def legendre(mu, degree):
+    r"""$P_0..P_L(\\mu)$ stacked on a new last axis (Bonnet's recurrence)."""
+    values = [jnp.ones_like(mu), mu]
+    for l in range(1, degree):
+        values.append(((2 * l + 1) * mu * values[l] - l * values[l - 1]) / (l + 1))
+    return jnp.stack(values[: degree + 1], axis=-1)
+
+
+def angular_basis(omega, degree=None):
+    r"""The directional basis of a voxel's radiance at unit directions `omega` (..., 3): the real spherical
+    harmonics of degree l ≤ L scaled by $\sqrt{4\pi/(2l+1)}$, so that $\sum_m B_{lm}(\boldsymbol\omega)
+    B_{lm}(\boldsymbol\omega') = P_l(\boldsymbol\omega\cdot\boldsymbol\omega')$ (the addition theorem):
+    (..., (L + 1)²), ordered by degree."""
+    degree = SH_DEGREE if degree is None else degree
+    x, y, z = omega[..., 0], omega[..., 1], omega[..., 2]
+    functions = [jnp.ones_like(x)]
+    if degree >= 1:
+        functions += [x, y, z]
+    if degree >= 2:
+        r3 = math.sqrt(3.0)
+        functions += [r3 * x * y, r3 * y * z, 0.5 * (3.0 * z * z - 1.0), r3 * x * z, 0.5 * r3 * (x * x - y * y)]
+    if degree >= 3:
+        a, b, c = math.sqrt(5.0 / 8.0), math.sqrt(15.0), math.sqrt(3.0 / 8.0)
+        functions += [a * y * (3.0 * x * x - y * y), b * x * y * z, c * y * (5.0 * z * z - 1.0),
+                      0.5 * z * (5.0 * z * z - 3.0), c * x * (5.0 * z * z - 1.0), 0.5 * b * z * (x * x - y * y),
+                      a * x * (x * x - 3.0 * y * y)]
+    if degree > 3:
+        raise ValueError("angular_basis: degree ≤ 3")
+    return jnp.stack(functions, axis=-1)
+
+
+def basis_weights(values):
+    """Per-degree values (L + 1,) spread over `angular_basis`'s (L + 1)² functions (degree l 2l + 1 times)."""
+    return jnp.concatenate([jnp.repeat(values[l:l + 1], 2 * l + 1) for l in range(values.shape[0])])
+
+
+def phase_legendre_coefficients(phase, dtype, degree=SH_DEGREE + 1, nodes=PHASE_QUADRATURE_NODES):
+    r"""$p_l = \frac{2l+1}{2}\int_{-1}^{1} p(\mu)P_l(\mu)\,d\mu$ (sr⁻¹), l = 0..L, so that
+    $p(\mu) = \sum_l p_l P_l(\mu)$; for HG, $(2l+1)g^l/4\pi$. Gauss–Legendre quadrature, traced in g."""
+    x, w = np.polynomial.legendre.leggauss(nodes)
+    mu = jnp.asarray(x, dtype)
+    values = phase(mu)[:, None] * legendre(mu, degree) * jnp.asarray(w, dtype)[:, None]
+    l = jnp.arange(degree + 1, dtype=dtype)
+    return 0.5 * (2.0 * l + 1.0) * jnp.sum(values, axis=0)
+
+
+def ball_kernel(distance, radius):
+    r"""$\int_{|\mathbf y - \mathbf c| \le a} |\mathbf x - \mathbf y|^{-2}\,dV_y$ (m) for a ball of radius a whose
+    centre is `distance` d from x: $2\pi a + \frac{\pi}{d}(a^2 - d^2)\ln|\frac{d+a}{d-a}|$, inside or outside
+    the ball ($4\pi a$ at d = 0, $\frac{4}{3}\pi a^3/d^2$ far away). For d > 2a the closed form cancels, so its
+    series $\pi d\sum_k 4x^{2k+1}/(4k^2 - 1)$, x = a/d, is used there (8 terms: 1e-8 relative at x = 1/2)."""
+    d = distance
+    a = radius
+    far = d > 2.0 * a
+    d_near = jnp.where(far, a, jnp.clip(d, 1e-6 * a, None))
+    gap = jnp.abs(d_near - a)
+    near_gap = gap < 1e-6 * a  # d = a: (a² − d²)·ln → 0
+    log_term = jnp.log((d_near + a) / jnp.where(near_gap, a, gap))
+    closed = 2.0 * math.pi * a + math.pi / d_near * jnp.where(near_gap, 0.0, (a * a - d_near * d_near) * log_term)
+    d_far = jnp.where(far, d, 4.0 * a)
+    x = a / d_far
+    x2 = x * x
+    series = 0.0
+    power = x * x2
+    for k in range(1, 9):
+        series = series + 4.0 * power / (4.0 * k * k - 1.0)
+        power = power * x2
+    return jnp.where(far, math.pi * d_far * series, closed)
+
+
+def direction_products(offset_cells, spacing):
+    r"""$\langle B_k B_{k'}\rangle$ (..., K, K) over the directions in which a receiver voxel's centre sees a
+    source voxel at integer `offset_cells` (..., 3) = receiver − source (cells): the average over the source
+    cube weighted by 1/r² (the solid angle), by `CUBE_NODES`³ Gauss–Legendre points. Why not the centre's
+    direction alone: a near voxel spans up to ±45°, as wide as a g = 0.8 lobe, and the cubes, unlike the
+    balls of `ball_kernel`, cover every direction exactly once. (The kernel's size stays the ball's.)"""
+    dtype = spacing.dtype
+    x, w = np.polynomial.legendre.leggauss(CUBE_NODES)
+    sub = np.stack(np.meshgrid(x, x, x, indexing="ij"), axis=-1).reshape(-1, 3) * 0.5
+    sub_w = np.prod(np.stack(np.meshgrid(w, w, w, indexing="ij"), axis=-1).reshape(-1, 3) * 0.5, axis=-1)
+    # Receiver minus the source's points (the cube's points are symmetric about its centre): the way light goes.
+    points = (offset_cells[..., None, :] + jnp.asarray(sub, dtype)) * spacing  # (..., Q, 3)
+    r2 = jnp.sum(points * points, axis=-1)
+    r2 = jnp.where(r2 > 0, r2, 1.0)
+    directions = points / jnp.sqrt(r2)[..., None]
+    weights = jnp.asarray(sub_w, dtype) / r2
+    weights = weights / jnp.sum(weights, axis=-1, keepdims=True)
+    basis = angular_basis(directions)
+    # A broadcast sum, not an einsum (XLA's CPU batched small products are slow).
+    return jnp.sum((weights[..., None] * basis)[..., :, :, None] * basis[..., :, None, :], axis=-3)
+
+
+class _Voxels:
+    """The grid over a medium's box: centres (N, 3), spacing (3,), averaged densities (N,) (with ρ)."""
+
+    def __init__(self, medium, grid):
+        dtype = medium.box_min.dtype
+        self.grid = grid
+        self.spacing = (medium.box_max - medium.box_min) / grid
+        index = np.stack(np.meshgrid(*[np.arange(grid)] * 3, indexing="ij"), axis=-1).reshape(-1, 3)
+        self.index = index
+        self.centres = medium.box_min + (jnp.asarray(index, dtype) + 0.5) * self.spacing
+        self.volume = jnp.prod(self.spacing)
+        self.radius = (3.0 * self.volume / (4.0 * math.pi)) ** (1.0 / 3.0)
+        self.heterogeneous = isinstance(medium, (GridFog, FogRegion))
+        if self.heterogeneous:
+            # The voxel average of the trilinear profile by 2³ Gauss points (exact where a voxel lies in one
+            # cell of the node grid).
+            g = 0.5 / math.sqrt(3.0)
+            offsets = jnp.asarray([[sx, sy, sz] for sx in (-g, g) for sy in (-g, g) for sz in (-g, g)], dtype)
+            points = self.centres[:, None, :] + offsets[None, :, :] * self.spacing
+            points = jnp.clip(points, medium.box_min, medium.box_max)
+            self.density = medium.rho * jnp.mean(medium.profile(points), axis=1)
+        else:
+            self.density = jnp.broadcast_to(medium.rho, (index.shape[0],)).astype(dtype)
+
+    def flat(self, cell):
+        """Flat voxel index of integer cells (..., 3)."""
+        return (cell[..., 0] * self.grid + cell[..., 1]) * self.grid + cell[..., 2]
+
+    def columns(self, receiver, sources, distance):
+        """Column density (m, with ρ) from each source voxel's centre to the receiver's (…,)."""
+        if not self.heterogeneous:
+            return self.density[0] * distance
+        fractions = (jnp.arange(COLUMN_POINTS, dtype=distance.dtype) + 0.5) / COLUMN_POINTS
+        start = self.centres[sources]  # (S, 3)
+        end = self.centres[receiver]
+        points = start[:, None, :] + fractions[None, :, None] * (end - start)[:, None, :]
+        cells = jnp.clip(jnp.floor((points - self.centres[0] + 0.5 * self.spacing) / self.spacing), 0,
+                         self.grid - 1).astype(jnp.int32)
+        return jnp.mean(self.density[self.flat(cells)], axis=-1) * distance
+
+
+def _stencil(grid, neighbours):
+    """Integer offsets (M', 3) of the M nearest voxels (by centre distance in cells, the voxel itself
+    excluded), rounded up to whole shells of equal distance, so that the stencil keeps the grid's mirror
+    symmetries (`_convolution_operator` relies on them; 26 = the 6 + 12 + 8 voxels around a voxel); None for
+    all of them. Static (numpy): the grid and M are part of the compiled structure."""
+    if neighbours <= 0 or neighbours >= grid ** 3 - 1:
+        return None
+    r = np.arange(-(grid - 1), grid)
+    offsets = np.stack(np.meshgrid(r, r, r, indexing="ij"), axis=-1).reshape(-1, 3)
+    offsets = offsets[np.any(offsets != 0, axis=1)]
+    squared = np.sum(offsets ** 2, axis=1)
+    order = np.lexsort((offsets[:, 2], offsets[:, 1], offsets[:, 0], squared))
+    last_shell = squared[order[neighbours - 1]]
+    return offsets[order[squared[order] <= last_shell]]
+
+
+class SegmentedSource(MultipleSource):
+    r"""Orders ≥ 2 of one bounded medium as the view rays see them, on a fine grid of m = `VIEW_UPSAMPLING` ×
+    grid cells per axis over the box (filled by trilinear interpolation between the voxel centres), read by
+    the march at the nearest fine cell, one row per sample:
+
+    - `table` (m³, 1 + lights, c): row 0 the δ-M diffuse orders' harmonics evaluated toward the camera from the
+      cell's centre (with the view ray's δ-M factor); row 1 + i light i's forward-peak single-scattering factor
+      $E(T'e^{f\beta\ell} - T)$ (`_forward_peak_factor`), which the march multiplies by the phase at the ray's
+      own scattering angle;
+    - `near_harmonics` (K, c) and `near_gradient` (3, K, c): the harmonics (with 1 − f) at `near_point` (the
+      camera clamped into the box) and their gradient (m⁻¹), for `ray_correction`: within `near_radius` of
+      the camera the direction to the camera turns across a cell, so there the ray's own direction is used.
+
+    Why so: with the cell centre's direction everywhere, HG g = 0.8 seen from inside the box was 5.6% off the
+    path tracer, with each sample's own direction 2.4%; but gathering the K·c harmonics at every sample costs
+    15× the single-scattering march (XLA's CPU gather), one row per sample and a few nodes per ray a fraction.
+    `medium_index`: which of the march's density tuples is this medium's.
+    """
+
+    table: jax.Array
+    near_point: jax.Array
+    near_harmonics: jax.Array
+    near_gradient: jax.Array
+    near_radius: jax.Array
+    camera_near: jax.Array
+    forward_beta: jax.Array
+    lights: tuple
+    phase: object
+    box_min: jax.Array
+    box_max: jax.Array
+    beta: jax.Array
+    cells: int
+    medium_index: int
+    # True for a `FogRegion`: the fog goes on beyond the box, where this source is 0 (a bounded medium's
+    # density is 0 there anyway, and the table is read clamped to its edge cells).
+    confined: bool = False
+
+    def _inside(self, position):
+        return jnp.all((position >= self.box_min) & (position <= self.box_max), axis=-1)
+
+    def _cell(self, position):
+        m = self.cells
+        scale = m / (self.box_max - self.box_min)
+        return jnp.clip(((position - self.box_min) * scale).astype(jnp.int32), 0, m - 1)
+
+    def _phases(self, position, toward_camera):
+        """The phase at each light's scattering angle toward the camera (lights,)."""
+        # The light propagates along −to_light (`Light.arriving`, as for order 1 and the forward-peak factor).
+        return jnp.stack([self.phase.between(-toward_camera, light.arriving(position)[0])
+                          for light in self.lights])
+
+    def _index(self, position):
+        m = self.cells
+        cell = self._cell(position)
+        return (cell[0] * m + cell[1]) * m + cell[2]
+
+    def _from_row(self, row, phases):
+        """The source per unit β ρ (c,) from a table row (1 + lights, c) and the phases at each light's
+        scattering angle (lights,)."""
+        # A truncated series (or the extrapolation to the faces) may dip below 0: radiance does not.
+        value = jnp.maximum(row[0], 0.0)
+        for i in range(len(self.lights)):
+            value = value + phases[i] * row[1 + i]
+        return value
+
+    def _value(self, position, toward_camera):
+        """The table's source per unit β ρ at one position (c,)."""
+        row = self.table[self._index(position)]  # (1 + lights, c): one gather
+        return self._from_row(row, self._phases(position, toward_camera))
+
+    def view_intervals(self, origin, direction):
+        """A region's box (`confined`): the fog's own interval on the ray may be kilometres long, its samples
+        too sparse for the box's source."""
+        if not self.confined:
+            return ()
+        return (ray_box(origin, direction, self.box_min, self.box_max),)
+
+    def source(self, position, direction, densities):
+        value = self._value(position, -direction)
+        if self.confined:
+            value = jnp.where(self._inside(position), value, 0.0)
+        return self.beta * densities[self.medium_index][0] * value
+
+    def ray_source(self, positions, direction, densities):
+        """The table read at every stride-th sample (the middle one of each group; stride = samples //
+        `TABLE_READS_PER_RAY`, at least 1) and held over its group, times each sample's own density: samples
+        closer than a fine cell read the same row anyway, and the reads, not the march, are what cost (XLA's
+        CPU gather; measured at 128 samples: 320×180 2.70× single with every sample read, 2.44× with every
+        second; 64×48, 32 reads instead of 64 saved 7 ms of a 64 ms frame).
+
+        A region (`confined`) reads the table at `REGION_READS_PER_RAY` points evenly across its box on the
+        ray instead, and each sample takes the read at its own place (and the phase at its own scattering
+        angle): the ray's samples are mostly the fog's and the lights' (kilometres of fog, a lamp's cone), so
+        a group of consecutive samples may span much of the box, and near a lamp the table changes from one
+        fine cell to the next."""
+        if self.confined:
+            return self._region_ray_source(positions, direction, densities)
+        n = positions.shape[0]
+        stride = max(1, n // TABLE_READS_PER_RAY)
+        groups = -(-n // stride)
+        middle = np.minimum(np.arange(groups) * stride + stride // 2, n - 1)
+        values = jax.vmap(lambda x: self._value(x, -direction))(positions[middle])
+        values = jnp.repeat(values, stride, axis=0)[:n]
+        return self.beta * densities[self.medium_index][0][:, None] * values
+
+    def _region_ray_source(self, positions, direction, densities):
+        reads = REGION_READS_PER_RAY
+        start = positions[0]
+        t_enter, t_exit = ray_box(start, direction, self.box_min, self.box_max)
+        length = jnp.maximum(t_exit - t_enter, 0.0)
+        at = t_enter + (jnp.arange(reads, dtype=positions.dtype) + 0.5) / reads * length
+        rows = self.table[jax.vmap(self._index)(start + at[:, None] * direction)]  # (reads, 1 + lights, c)
+        t = (positions - start) @ direction
+        index = jnp.clip(jnp.floor((t - t_enter) / jnp.where(length > 0, length, 1.0) * reads), 0, reads - 1)
+        held = rows[index.astype(jnp.int32)]  # (n, 1 + lights, c)
+        # The phase at each sample's own scattering angle: near a lamp it turns faster than the reads go.
+        phases = jax.vmap(lambda x: self._phases(x, -direction))(positions)  # (n, lights)
+        values = jax.vmap(self._from_row)(held, phases)
+        values = jnp.where(self._inside(positions)[:, None], values, 0.0)
+        return self.beta * densities[self.medium_index][0][:, None] * values
+
+    def frame_correction(self, media, origin, directions, t_start, t_end, chunk):
+        """`ray_correction` of every view ray, computed only when the camera is within `near_radius` of the
+        box (a frame-level `lax.cond`; else it is zero for every ray, and computing it cost a camera outside
+        the box 10% of its frame at 64×48)."""
+        shape = directions.shape[:1] + self.beta.shape
+
+        def compute():
+            return jax.lax.map(lambda ray: self.ray_correction(media, origin, *ray), (directions, t_start, t_end),
+                               batch_size=chunk)
+
+        return jax.lax.cond(self.camera_near, compute, lambda: jnp.zeros(shape, directions.dtype))
+
+    def ray_correction(self, media, origin, direction, t_start, t_end):
+        r"""Near the camera (within `near_radius` of it, in the fog) the direction to the camera turns across a
+        fine cell, so there the diffuse orders are evaluated with the ray's own direction: $\int T\,\beta\rho\,
+        (S_{near} - S_{table})\,dt$ over that stretch of the ray by `NEAR_CAMERA_NODES` Gauss–Legendre nodes,
+        added to the marched radiance. $S_{near}$ takes the harmonics from their linear expansion about the
+        camera (`near_harmonics`, `near_gradient`; the stretch is shorter than a voxel), contracted with the
+        ray's direction once per ray; $S_{table}$ is what the march read (the table's row 0). Reading the fine
+        cell's 16 harmonics at each node instead cost 2× this (XLA's CPU gathers) for the same result (the
+        test boxes seen from inside within 0.05 points); doing it per march sample cost as much as the march."""
+        t_enter, t_exit = ray_box(origin, direction, self.box_min, self.box_max)
+        a = jnp.maximum(jnp.maximum(t_enter, t_start), 0.0)
+        b = jnp.minimum(jnp.minimum(t_exit, t_end), self.near_radius)
+        length = jnp.maximum(b - a, 0.0)
+        x, w = np.polynomial.legendre.leggauss(NEAR_CAMERA_NODES)
+        medium = media[self.medium_index]
+        basis = angular_basis(-direction)
+        # The expansion evaluated toward the camera once per ray: S(x) = u₀ + Σ_a (x − x₀)_a u_a.
+        along = jnp.sum(basis[:, None] * self.near_harmonics, axis=0)  # (c,)
+        slopes = jnp.sum(basis[None, :, None] * self.near_gradient, axis=1)  # (3, c)
+        total = 0.0
+        for node, weight in zip(x.tolist(), w.tolist()):  # Python floats: weak types, the scene's dtype stays
+            t = a + 0.5 * (node + 1.0) * length
+            position = origin + t * direction
+            offset = position - self.near_point
+            (column,) = medium.columns_between(origin, direction, t)
+            gain = jnp.exp(self.forward_beta * column)  # the view's δ-M factor (see `build_medium`)
+            near = jnp.maximum((along + offset[0] * slopes[0] + offset[1] * slopes[1] + offset[2] * slopes[2]) *
+                               gain, 0.0)
+            table = jnp.maximum(self.table[self._index(position), 0], 0.0)
+            transmittance = light_transmittance(media, origin, direction, t)
+            rho = medium.densities(position)[0]
+            total = total + 0.5 * weight * length * transmittance * self.beta * rho * (near - table)
+        return total
+
+
+def _upsample(values, grid, cells, dtype):
+    """Trilinear interpolation of cell-centred `values` (grid³, q) at the centres of cells³ finer cells,
+    extrapolated linearly beyond the outermost centres: (cells³, q). Separable: one (cells × grid) weight
+    matrix (static) applied along each axis in turn."""
+    f = (np.arange(cells) + 0.5) / cells * grid - 0.5  # fine centres in voxel-index units
+    lower = np.clip(np.floor(f), 0, grid - 2).astype(np.int64)
+    # Beyond the outermost centres (the half voxel at each face) the field is extrapolated linearly, not held
+    # constant: light scattered more than once falls off toward the faces, which no such light enters.
+    w = f - lower
+    weights = np.zeros((cells, grid))
+    weights[np.arange(cells), lower] = 1.0 - w
+    weights[np.arange(cells), lower + 1] += w
+    weights = jnp.asarray(weights, dtype)
+    values = values.reshape((grid,) * 3 + values.shape[-1:])
+    out = jnp.einsum("ai,ijkq->ajkq", weights, values)
+    out = jnp.einsum("bj,ajkq->abkq", weights, out)
+    out = jnp.einsum("ck,abkq->abcq", weights, out)
+    return out.reshape(-1, values.shape[-1])
+
+
+def _interpolate(values, grid, medium, points):
+    """`_upsample`'s interpolant (trilinear between the voxel centres, extrapolated linearly over the half voxel
+    at the faces) of cell-centred `values` (grid³, q) at `points` (P, 3) in the box: (P, q)."""
+    f = (points - medium.box_min) / ((medium.box_max - medium.box_min) / grid) - 0.5  # voxel-index units
+    lower = jnp.clip(jnp.floor(f), 0, grid - 2)
+    w = f - lower
+    lower = lower.astype(jnp.int32)
+    values = values.reshape((grid,) * 3 + values.shape[-1:])
+    out = 0.0
+    for corner in np.ndindex(2, 2, 2):
+        weight = jnp.prod(jnp.where(np.array(corner, bool), w, 1.0 - w), axis=-1)
+        index = lower + jnp.asarray(corner, jnp.int32)
+        out = out + weight[:, None] * values[index[:, 0], index[:, 1], index[:, 2]]
+    return out
+
+
+def _light_order_one(voxels, media, light, p_k, medium, forward_beta):
+    r"""Order 1 at the voxel centres for one light: coefficients (N, K, c) of
+    $E\,T'\,p'(\boldsymbol\omega\cdot\mathbf a)$, a the light's propagation direction at the voxel, T' its
+    transmittance with this medium's extinction δ-M scaled (`_scaled_light`); for a `FogRegion` their mean
+    over `REGION_SUBVOXEL`³ points of the voxel (its edge cuts the voxels)."""
+    n_sub = REGION_SUBVOXEL if isinstance(medium, FogRegion) else 1  # 1: the centre alone
+    f = (np.arange(n_sub) + 0.5) / n_sub - 0.5
+    sub = np.stack(np.meshgrid(f, f, f, indexing="ij"), axis=-1).reshape(-1, 3)
+    points = voxels.centres[:, None, :] + jnp.asarray(sub, voxels.spacing.dtype) * voxels.spacing  # (N, S, 3)
+    irradiance, _, scaled, propagation = jax.vmap(jax.vmap(
+        lambda x: _scaled_light(x, media, light, medium, forward_beta)))(points)
+    # p'(ω·a) = Σ_k p'_k B_k(ω) B_k(a) (the addition theorem).
+    coefficients = (irradiance * scaled)[:, :, None, :] * (p_k * angular_basis(propagation))[:, :, :, None]
+    return jnp.mean(coefficients, axis=1)
+
+
+def _offset_products(voxels):
+    """`direction_products` on every offset (2·grid − 1)³ of the grid (receiver − source): (…, K, K)."""
+    n = voxels.grid
+    r = np.arange(-(n - 1), n)
+    offsets = np.stack(np.meshgrid(r, r, r, indexing="ij"), axis=-1)
+    return direction_products(jnp.asarray(offsets, voxels.spacing.dtype), voxels.spacing)
+
+
+def _pair_terms(voxels, extinction, sigma_s, products, stencil, receivers):
+    """For a block of receivers (B,), the gather's geometry toward its sources (all voxels, or the stencil's):
+    `(sources (B, S) or None, direction products (B, S, K, K), weights σ_s(j) T_ij K(r_ij) (B, S, c))`; the
+    receiver itself gets weight 0."""
+    centres = voxels.centres
+    n = centres.shape[0]
+    cells = jnp.asarray(voxels.index, jnp.int32)
+    if stencil is None:
+        sources = None
+        source_index = jnp.broadcast_to(jnp.arange(n, dtype=jnp.int32), (receivers.shape[0], n))
+        valid = source_index != receivers[:, None]
+    else:
+        source_cells = cells[receivers][:, None, :] - jnp.asarray(stencil, jnp.int32)
+        valid = jnp.all((source_cells >= 0) & (source_cells < voxels.grid), axis=-1)
+        source_index = voxels.flat(jnp.clip(source_cells, 0, voxels.grid - 1))
+        sources = source_index
+    offset_cells = cells[receivers][:, None, :] - cells[source_index] + (voxels.grid - 1)
+    side = 2 * voxels.grid - 1
+    pair_products = products.reshape((-1,) + products.shape[-2:])[
+        (offset_cells[..., 0] * side + offset_cells[..., 1]) * side + offset_cells[..., 2]]
+    offset = centres[receivers][:, None, :] - centres[source_index]  # from source j to receiver i
+    distance = jnp.sqrt(jnp.sum(offset * offset, axis=-1))
+    distance_safe = jnp.where(valid, distance, 1.0)
+    column = jax.vmap(voxels.columns)(receivers, source_index, distance_safe)
+    transmittance = jnp.exp(-column[..., None] * extinction)
+    kernel = jnp.where(valid, ball_kernel(distance_safe, voxels.radius), 0.0)
+    return sources, pair_products, sigma_s[source_index] * transmittance * kernel[..., None]
+
+
+def _apply_pairs(terms, s):
+    r"""$\sum_j w_{ij}\sum_{k'}\langle B_kB_{k'}\rangle_{ij}\,s_{k'}(j)$: (B, K, c) from s^v (N, K, c), for one
+    block's `terms` (`_pair_terms`)."""
+    sources, products, weights = terms
+    at_sources = s[None] if sources is None else s[sources]
+    return jnp.einsum("bjkm,bjmc,bjc->bkc", products, at_sources, weights)
+
+
+def _gather_operator(voxels, sigma_s, sigma_t, extinction, p_k, chi_k, stencil):
+    """The map s^v → s^{v+1} (N, K, c) (see the module docstring) as a sum over voxel pairs: for
+    heterogeneous (grid) fog. The pairs' geometry is computed once and reused by every order where it fits
+    `CACHED_PAIR_TERMS`, else per order, in blocks of receivers of `GATHER_PAIRS` pairs (`lax.map`): memory
+    stays bounded at any grid."""
+    n = voxels.centres.shape[0]
+    per_receiver = n if stencil is None else stencil.shape[0]
+    block = max(1, min(n, GATHER_PAIRS // per_receiver))
+    while n % block:  # blocks of equal size (n = grid³ has many divisors)
+        block -= 1
+    blocks = jnp.arange(n, dtype=jnp.int32).reshape(n // block, block)
+    own = (sigma_s * voxels.radius * segment_mean_transmittance(sigma_t * voxels.radius))[:, None, :] * chi_k[:, None]
+    products = _offset_products(voxels)
+
+    def terms(receivers):
+        return _pair_terms(voxels, extinction, sigma_s, products, stencil, receivers)
+
+    if n * per_receiver * (SH_DEGREE + 1) ** 4 <= CACHED_PAIR_TERMS:
+        stored = jax.lax.map(terms, blocks)
+
+        def apply(s):
+            gathered = jax.lax.map(lambda t: _apply_pairs(t, s), stored)
+            return p_k[:, None] * gathered.reshape(s.shape) + own * s
+    else:
+        def apply(s):
+            gathered = jax.lax.map(lambda receivers: _apply_pairs(terms(receivers), s), blocks)
+            return p_k[:, None] * gathered.reshape(s.shape) + own * s
+    return apply
+
+
+def _axis_parities():
+    """(K, 3) of ±1: the sign `angular_basis`'s functions take when one axis is mirrored (each real spherical
+    harmonic is even or odd in x, y and z separately). Static."""
+    omega = np.array([0.36, 0.48, 0.8])  # a direction at which no basis function vanishes
+    directions = np.stack([omega] + [omega * np.where(np.arange(3) == axis, -1.0, 1.0) for axis in range(3)])
+    with jax.ensure_compile_time_eval():  # constants, also when called under jit
+        basis = np.asarray(angular_basis(jnp.asarray(directions)), np.float64)
+    return np.sign(basis[1:] / basis[0]).T.astype(np.int64)
+
+
+def _mirror_transform(offsets, frequencies, size, odd):
+    r"""The periodic DFT (size) along one axis of a kernel known on offsets 0..n−1 that is even or odd in
+    that axis: $\sum_{o=-(n-1)}^{n-1}K(o)e^{-2\pi i o\xi/size}$ = C·K (even) or −i·S·K (odd), with
+    C = w cos, S = w sin, w = 1 at o = 0 and 2 elsewhere; (frequencies, n), the −i left out."""
+    xi = np.arange(frequencies)[:, None]
+    o = np.arange(offsets)[None, :]
+    w = np.where(o == 0, 1.0, 2.0)
+    angle = 2.0 * np.pi * o * xi / size
+    return w * (np.sin(angle) if odd else np.cos(angle))
+
+
+def _convolution_operator(voxels, sigma_s, sigma_t, extinction, p_k, chi_k, stencil):
+    r"""The same map as `_gather_operator` where it is a convolution: a homogeneous box (any light), whose pair
+    terms $\langle B_kB_{k'}\rangle\,\sigma_s T K$ depend on the offset $\mathbf x_i - \mathbf x_j$ alone, applied
+    by FFTs of size (2·grid)³ (zero-padded: a linear convolution); an order then costs 2K·c FFTs instead of
+    grid⁶ pair evaluations.
+
+    The kernels' mirror symmetries make their transforms cheap: $T$ and $K$ depend on the distance alone and
+    each $B_kB_{k'}$ is even or odd in each axis (`_axis_parities`), so each kernel is tabulated on one octant
+    of offsets (grid³ of the (2·grid − 1)³) and transformed by separable cosine and sine sums
+    (`_mirror_transform`); its spectrum is real times $(-i)^{n}$, n the number of odd axes, whose parity is
+    that of l + l'. Ordering the basis by the parity of l, the spectral product is one real K×K matrix per
+    frequency and channel applied to the field's real and imaginary parts (the −i moved onto the odd-l rows
+    and columns), half the work of a complex product."""
+    n = voxels.grid
+    size = 2 * n
+    dtype = sigma_s.dtype
+    r = np.arange(n)
+    offsets = np.stack(np.meshgrid(r, r, r, indexing="ij"), axis=-1).reshape(-1, 3)  # the octant, n³ × 3 cells
+    keep = np.any(offsets != 0, axis=-1)
+    if stencil is not None:
+        allowed = {tuple(o) for o in np.asarray(stencil)}
+        keep &= np.array([tuple(o) in allowed for o in offsets])
+    displacement = jnp.asarray(offsets, dtype) * voxels.spacing
+    distance = jnp.sqrt(jnp.sum(displacement * displacement, axis=-1))
+    keep = jnp.asarray(keep)
+    distance_safe = jnp.where(keep, distance, 1.0)
+    weight = jnp.where(keep, ball_kernel(distance_safe, voxels.radius), 0.0)[..., None] * \
+        jnp.exp(-(voxels.density[0] * distance_safe)[..., None] * extinction) * sigma_s[0]
+    products = direction_products(jnp.asarray(offsets, dtype), voxels.spacing)  # (n³, K, K)
+
+    # The basis ordered by the parity of l (even l first); the kernels are symmetric in (k, k'): the upper
+    # triangle is tabulated and transformed.
+    size_k = products.shape[-1]
+    degree = np.concatenate([np.full(2 * l + 1, l) for l in range(SH_DEGREE + 1)])
+    order = np.concatenate([np.flatnonzero(degree % 2 == 0), np.flatnonzero(degree % 2 == 1)])
+    even = int(np.sum(degree % 2 == 0))
+    upper_k, upper_k2 = np.triu_indices(size_k)
+    parity = _axis_parities()[order]
+    odd_axes = (parity[upper_k] * parity[upper_k2]) < 0  # (pairs, 3)
+    # The pairs sorted by which axes they are odd in (8 classes): each class takes one transform per axis.
+    classes = odd_axes @ np.array([4, 2, 1])
+    sorted_pairs = np.argsort(classes, kind="stable")
+    upper_k, upper_k2, odd_axes, classes = (x[sorted_pairs] for x in (upper_k, upper_k2, odd_axes, classes))
+    kernel = products[:, order[upper_k], order[upper_k2], None] * weight[:, None, :]  # (n³, pairs, c)
+    kernel = jnp.transpose(kernel, (1, 2, 0)).reshape(kernel.shape[1:] + (n,) * 3)
+    parts = []
+    for kind in np.unique(classes):
+        members = np.flatnonzero(classes == kind)
+        part = kernel[members[0]:members[-1] + 1]
+        for axis, frequencies in enumerate((size, size, n + 1)):  # the last axis as rfftn has it
+            transform = jnp.asarray(_mirror_transform(n, frequencies, size, odd=bool(odd_axes[members[0], axis])),
+                                    dtype)
+            part = jnp.moveaxis(jnp.moveaxis(part, 2 + axis, -1) @ transform.T, -1, 2 + axis)
+        parts.append(part)
+    spectrum = jnp.concatenate(parts)
+    pair_index = np.zeros((size_k, size_k), np.int64)
+    pair_index[upper_k, upper_k2] = np.arange(upper_k.size)
+    pair_index[upper_k2, upper_k] = np.arange(upper_k.size)
+    # The spectrum is (−i)^m times this real one, m the number of odd axes: ±1 (m even) or ±(−i) (m odd). With
+    # H = [F_e; −i F_o] (F the field's spectrum, e/o its even-/odd-l rows) the product is R H on the even rows
+    # and −i R̃ H on the odd ones, R̃ = R with its odd–odd block negated: one real matrix (K, K) per frequency
+    # and channel, frequency-major (the layout in which XLA's CPU matrix products are fast). The signs of
+    # (−i)^m and of R̃ are folded into it.
+    odd_rows = np.arange(size_k) >= even
+    sign = np.where(np.sum(odd_axes, axis=-1) >= 2, -1.0, 1.0)[pair_index] * \
+        np.where(odd_rows[:, None] & odd_rows[None, :], -1.0, 1.0)
+    matrix = jnp.moveaxis(spectrum, 0, -1)[..., pair_index] * jnp.asarray(sign, dtype)  # (c, 2n, 2n, n+1, K, K)
+    inverse = np.argsort(order)
+    own = (sigma_s * voxels.radius * segment_mean_transmittance(sigma_t * voxels.radius))[:, None, :] * chi_k[:, None]
+
+    def apply(s):
+        field = jnp.moveaxis(s[:, order].reshape((n, n, n) + s.shape[1:]), (0, 1, 2), (-3, -2, -1))
+        field = jnp.pad(field, [(0, 0)] * 2 + [(0, n)] * 3)  # (k', c, 2n, 2n, 2n)
+        field_hat = jnp.moveaxis(jnp.fft.rfftn(field, axes=(-3, -2, -1)), 0, -1)  # (c, …, K)
+        a, b = field_hat.real.astype(dtype), field_hat.imag.astype(dtype)
+        h_real = jnp.concatenate([a[..., :even], b[..., even:]], axis=-1)
+        h_imag = jnp.concatenate([b[..., :even], -a[..., even:]], axis=-1)
+        x = (matrix @ h_real[..., None])[..., 0]
+        y = (matrix @ h_imag[..., None])[..., 0]
+        # Odd rows times −i: −i(x + iy) = y − ix.
+        real = jnp.concatenate([x[..., :even], y[..., even:]], axis=-1)
+        imag = jnp.concatenate([y[..., :even], -x[..., even:]], axis=-1)
+        gathered_hat = jnp.moveaxis(jax.lax.complex(real, imag), -1, 0)
+        gathered = jnp.fft.irfftn(gathered_hat, s=(size,) * 3, axes=(-3, -2, -1))[..., :n, :n, :n]
+        gathered = jnp.moveaxis(gathered, (-3, -2, -1), (0, 1, 2)).reshape(s.shape)[:, inverse]
+        return p_k[:, None] * gathered.astype(s.dtype) + own * s
+
+    return apply
+
+
+def delta_m_phase(phase, dtype):
+    r"""δ-M (Wiscombe 1977): the phase as $f\,\delta(1 - \mu)/2\pi + (1 - f)\,p'(\mu)$ with $f = \chi_M$, M = L + 1,
+    and $p'$'s normalised moments $\chi'_l = (\chi_l - f)/(1 - f)$ for l ≤ L (none beyond): p' is exactly what
+    the degree-L basis holds. Returns (p'_k, χ'_k) spread over `angular_basis`, and f."""
+    p_l = phase_legendre_coefficients(phase, dtype, degree=SH_DEGREE + 1)
+    l = jnp.arange(SH_DEGREE + 2, dtype=dtype)
+    chi = 4.0 * math.pi * p_l / (2.0 * l + 1.0)
+    forward = jnp.clip(chi[SH_DEGREE + 1], 0.0, MAX_FORWARD_FRACTION)
+    chi_t = (chi[:-1] - forward) / (1.0 - forward)
+    p_t = chi_t * (2.0 * l[:-1] + 1.0) / (4.0 * math.pi)
+    return basis_weights(p_t), basis_weights(chi_t), forward
+
+
+def build_medium(index, medium, media, scene, options, orders, lights=None) -> SegmentedSource:
+    """The segmented source of one bounded medium (or `FogRegion`) with `orders` orders (≥ 2) of scattering
+    (module docstring), lit by `lights` (default: all the scene's)."""
+    lights = tuple(scene.lights) if lights is None else tuple(lights)
+    ((beta, absorption, phase),) = medium.components()
+    dtype = beta.dtype
+    voxels = _Voxels(medium, options.grid)
+    p_k, chi_k, forward = delta_m_phase(phase, dtype)
+    forward_beta = forward * beta  # f β (m⁻¹): the part of the scattering δ-M counts as unscattered
+    scaled_beta = beta - forward_beta
+    sigma_s = voxels.density[:, None] * scaled_beta[None, :]
+    extinction = scaled_beta + absorption
+    sigma_t = voxels.density[:, None] * extinction[None, :]
+    stencil = _stencil(options.grid, options.neighbours)
+    if voxels.heterogeneous:
+        gather = _gather_operator(voxels, sigma_s, sigma_t, extinction, p_k, chi_k, stencil)
+    else:
+        gather = _convolution_operator(voxels, sigma_s, sigma_t, extinction, p_k, chi_k, stencil)
+    cells = VIEW_UPSAMPLING * options.grid
+    fine = _fine_centres(medium, cells)
+    to_camera = scene.camera.position - fine
+    camera_distance = jnp.linalg.norm(to_camera, axis=-1)
+    toward_camera = to_camera / jnp.maximum(camera_distance, 1e-9)[:, None]
+    # δ-M on the view ray: it sees σ_s' T' = (1 − f) σ_s T e^{f β ℓ}, ℓ the column (m) from the point to the
+    # camera; the march applies σ_s T, the rest goes into the table (every view ray starts at the camera).
+    (column,) = jax.vmap(medium.columns_between)(fine, toward_camera, camera_distance)
+    view_gain = jnp.exp(forward_beta[None, :] * column[:, None])  # (m³, c)
+    total = 0.0
+    for light in lights:
+        s = _light_order_one(voxels, media, light, p_k, medium, forward_beta)
+        previous = None
+        for _ in range(orders - 1):
+            previous = s
+            s = gather(s)
+            total = total + s
+        if options.tail and previous is not None:
+            total = total + _geometric_tail(s, previous, sigma_s)
+    fine_total = _upsample(total.reshape(total.shape[0], -1), options.grid, cells, dtype).reshape(
+        (-1,) + total.shape[1:])
+    fine_total = fine_total * (1.0 - forward)
+    radiance = jnp.sum(angular_basis(toward_camera)[:, :, None] * fine_total, axis=1) * view_gain
+    forward_factors = jnp.stack([_forward_peak_factor(fine, view_gain, media, light, medium, forward_beta)
+                                 for light in lights])
+    table = jnp.concatenate([radiance[:, None, :], jnp.moveaxis(forward_factors, 0, 1)], axis=1)
+    medium_spacing = (medium.box_max - medium.box_min) / cells
+    near_radius = NEAR_CAMERA_RADIUS_CELLS * jnp.max(medium_spacing)
+    # The camera clamped into the box: the camera's distance to the box is its distance to that point (0
+    # inside); beyond near_radius no view ray gets a correction.
+    near_point = jnp.clip(scene.camera.position, medium.box_min, medium.box_max)
+    outside = scene.camera.position - near_point
+    camera_near = jnp.sqrt(jnp.sum(outside * outside)) < near_radius
+    # The harmonics' linear expansion about that point for `ray_correction`: the interpolant of the voxels'
+    # total and its central differences over a fine cell.
+    step = jnp.max(medium_spacing)
+    probes = near_point + jnp.concatenate([jnp.zeros((1, 3), dtype), step * jnp.eye(3, dtype=dtype),
+                                           -step * jnp.eye(3, dtype=dtype)])
+    probed = _interpolate(total.reshape(total.shape[0], -1), options.grid, medium, probes).reshape(
+        (7,) + total.shape[1:]) * (1.0 - forward)
+    near_gradient = (probed[1:4] - probed[4:7]) / (2.0 * step)
+    return SegmentedSource(table=table, near_point=near_point, near_harmonics=probed[0], near_gradient=near_gradient,
+                           near_radius=near_radius, camera_near=camera_near, forward_beta=forward_beta,
+                           lights=lights, confined=isinstance(medium, FogRegion),
+                           phase=phase, box_min=medium.box_min, box_max=medium.box_max, beta=beta, cells=cells,
+                           medium_index=index)
+
+
+def _scaled_light(x, media, light, medium, forward_beta):
+    """(E (c,), T (c,), T' (c,), propagation direction (3,)) at x: the light's irradiance, its transmittance
+    through every medium and the same with this medium's extinction δ-M scaled."""
+    to_light, irradiance, distance = light.arriving(x)
+    transmittance = light_transmittance(media, x, to_light, distance if light.positional else None)
+    if light.positional:
+        (own,) = medium.columns_between(x, to_light, distance)
+    else:
+        (own,) = medium.columns_toward(x, to_light)
+    return irradiance, transmittance, transmittance * jnp.exp(forward_beta * own), -to_light
+
+
+def _forward_peak_factor(points, view_gain, media, light, medium, forward_beta):
+    r"""$E\,(T'_{light}\,e^{f\beta\ell} - T_{light})$ at `points` (n, c); times the phase at the scattering angle
+    it is Nakajima & Tanaka's (1988) single scattering in the δ-M medium (full phase, scaled transmittances)
+    less the marcher's exact one, per unit σ_s and view transmittance: the light scattered into the forward
+    peak (which δ-M keeps in the beam) and then once toward the camera. Without it the g = 0.8 boxes are
+    12–15% dark."""
+
+    def one(x, gain):
+        irradiance, transmittance, scaled, _ = _scaled_light(x, media, light, medium, forward_beta)
+        return irradiance * (scaled * gain - transmittance)
+
+    return jax.vmap(one)(points, view_gain)
+
+
+def _fine_centres(medium, cells):
+    index = np.stack(np.meshgrid(*[np.arange(cells)] * 3, indexing="ij"), axis=-1).reshape(-1, 3)
+    spacing = (medium.box_max - medium.box_min) / cells
+    return medium.box_min + (jnp.asarray(index, medium.box_min.dtype) + 0.5) * spacing
+
+
+def _geometric_tail(last, previous, sigma_s):
+    r"""Orders beyond the last computed one, as the geometric series of its ratio to the one before:
+    $s_V\,r/(1 - r)$, $r = E_V/E_{V-1}$ per channel, $E_v = \sum_i\sigma_s(i)\,s^v_0(i)$ (the orders'
+    scattered power). High orders converge to the medium's slowest-decaying mode, so their shape is the last
+    order's and their ratio settles; r is capped at `MAX_TAIL_RATIO`."""
+    energy_last = jnp.sum(sigma_s * last[:, 0, :], axis=0)
+    energy_previous = jnp.sum(sigma_s * previous[:, 0, :], axis=0)
+    ratio = jnp.clip(energy_last / jnp.where(energy_previous > 0, energy_previous, 1.0), 0.0, MAX_TAIL_RATIO)
+    return last * (ratio / (1.0 - ratio))
+
+
+def build(scene, media, options) -> list:
+    """The sources this method contributes for the scene's media (a list of multiple.MultipleSource): one per
+    bounded medium, and one per point or spot light in a height fog (its region), whose resolved number of
+    orders is at least 2 (`multiple.resolve_orders`)."""
+
+    if options.method != "segmented":
+        return []
+    sources = []
+    for index, medium in enumerate(media):
+        if not bounded(medium):
+            continue
+        orders = medium_orders(options, index)
+        if orders < 2:
+            continue
+        sources.append(build_medium(index, medium, media, scene, options, orders))
+    for index, medium in enumerate(media):
+        for light_index, light in enumerate(scene.lights):
+            if not serves_region(medium, light):
+                continue
+            orders = region_orders(options, index, light_index)
+            if orders < 2:
+                continue
+            region = FogRegion(medium, *region_box(medium, light, scene.geometry))
+            sources.append(build_medium(index, region, media, scene, options, orders, lights=(light,)))
+    return sources

@@ -1,0 +1,37 @@
+"""post"""
+
+from ._blur import bilateral_blur as bilateral_blur
+from ._blur import light_guide as light_guide
+from ._composite import COMPOSITE_MODES as COMPOSITE_MODES
+from ._composite import DEFAULT_START_H as DEFAULT_START_H
+from ._composite import DEFAULT_END_H as DEFAULT_END_H
+from ._composite import DEFAULT_AMBIENT_STANDARD as DEFAULT_AMBIENT_STANDARD
+from ._composite import DEFAULT_AMBIENT_INCREMENT as DEFAULT_AMBIENT_INCREMENT
+from ._composite import DEFAULT_SUN_COLOUR_0 as DEFAULT_SUN_COLOUR_0
+from ._composite import DEFAULT_SUN_COLOUR_S_END as DEFAULT_SUN_COLOUR_S_END
+from ._composite import DEFAULT_ALPHA as DEFAULT_ALPHA
+from ._composite import DEFAULT_THRESHOLD_M as DEFAULT_THRESHOLD_M
+from ._composite import DEFAULT_HEIGHT_TOTAL_M as DEFAULT_HEIGHT_TOTAL_M
+from ._composite import day_fraction as day_fraction
+from ._composite import ambient_colour as ambient_colour
+from ._composite import sun_colour as sun_colour
+from ._composite import sun_alignment as sun_alignment
+from ._composite import blend as blend
+from ._composite import hemisphere_quadrature as hemisphere_quadrature
+from ._composite import Composite as Composite
+from ._composite import parse_composite as parse_composite
+from ._noise import BLUE_NOISE_PATH as BLUE_NOISE_PATH
+from ._noise import GOLDEN_RATIO_CONJUGATE as GOLDEN_RATIO_CONJUGATE
+from ._noise import BAYER_4 as BAYER_4
+from ._noise import void_and_cluster as void_and_cluster
+from ._noise import blue_noise as blue_noise
+from ._noise import jitter_texture as jitter_texture
+from ._spectral import RGB_WAVELENGTHS_NM as RGB_WAVELENGTHS_NM
+from ._spectral import LAMBDA_MIN_NM as LAMBDA_MIN_NM
+from ._spectral import LAMBDA_MAX_NM as LAMBDA_MAX_NM
+from ._spectral import wavelengths_nm as wavelengths_nm
+from ._spectral import spectral_to_linear_srgb as spectral_to_linear_srgb
+from ._spectral import rayleigh_scattering_coefficient as rayleigh_scattering_coefficient
+from ._spectral import angstrom as angstrom
+from ._spectral import rgb_to_spectral as rgb_to_spectral
+from ._spectral import solar_spectral_irradiance as solar_spectral_irradiance

@@ -1,0 +1,35 @@
+"""scene"""
+
+from ._parameters import Parameter as Parameter
+from ._parameters import resolve as resolve
+from ._parameters import scalar_value as scalar_value
+from ._parameters import set_values as set_values
+from ._parameters import colours as colours
+from ._parameters import check_start as check_start
+from ._parse import EARTH_PLANET_RADIUS_M as EARTH_PLANET_RADIUS_M
+from ._parse import EARTH_TOP_RADIUS_M as EARTH_TOP_RADIUS_M
+from ._parse import EARTH_RAYLEIGH_BETA as EARTH_RAYLEIGH_BETA
+from ._parse import EARTH_RAYLEIGH_SCALE_HEIGHT_M as EARTH_RAYLEIGH_SCALE_HEIGHT_M
+from ._parse import EARTH_MIE_BETA as EARTH_MIE_BETA
+from ._parse import EARTH_MIE_ABSORPTION as EARTH_MIE_ABSORPTION
+from ._parse import EARTH_MIE_SCALE_HEIGHT_M as EARTH_MIE_SCALE_HEIGHT_M
+from ._parse import EARTH_MIE_G as EARTH_MIE_G
+from ._parse import EARTH_OZONE_ABSORPTION as EARTH_OZONE_ABSORPTION
+from ._parse import EARTH_OZONE_CENTRE_M as EARTH_OZONE_CENTRE_M
+from ._parse import EARTH_OZONE_WIDTH_M as EARTH_OZONE_WIDTH_M
+from ._parse import EARTH_GROUND_ALBEDO as EARTH_GROUND_ALBEDO
+from ._parse import SCATTERING_MODES as SCATTERING_MODES
+from ._parse import JITTER_MODES as JITTER_MODES
+from ._parse import CAMERA_KINDS as CAMERA_KINDS
+from ._parse import GEOMETRY_KINDS as GEOMETRY_KINDS
+from ._parse import MEDIUM_KINDS as MEDIUM_KINDS
+from ._parse import LIGHT_KINDS as LIGHT_KINDS
+from ._parse import PHASE_KINDS as PHASE_KINDS
+from ._parse import RenderOptions as RenderOptions
+from ._parse import Scene as Scene
+from ._parse import scene_sha256 as scene_sha256
+from ._parse import parse_render_options as parse_render_options
+from ._parse import parse_scene as parse_scene
+from ._parse import read_scene_document as read_scene_document
+from ._parse import load_scene as load_scene
+from ._parse import with_render_options as with_render_options

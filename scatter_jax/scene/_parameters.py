@@ -1,0 +1,156 @@
+"""Named parameters of a scene: naming them, reading and writing them in a `Scene`, and their smooth bounds.
+
+Shared by `scatter_jax.render_batch` (parameter sweeps) and the `fitting` package.
+
+Names: `beta`, `g`, `rho` mean the scene's aerosol — the first fog medium if there is one, else the earth
+atmosphere's Mie component; scene paths address any medium: `media[1].beta`, `media[1].absorption`,
+`media[1].phase.g`, `media[1].rho`, and for an atmosphere `media[0].mie.beta`, `media[0].mie.absorption`,
+`media[0].mie.phase.g`, `media[0].mie.rho`.
+
+A solver works on unbounded numbers u; each parameter maps u to its valid range smoothly:
+β, absorption, ρ = exp(u) (> 0); g = lo + (hi − lo)·sigmoid(u) inside its phase's range. A coloured
+[r, g, b] coefficient is fitted as one common scale: its value is the mean over channels, its colour kept.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Callable
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from scatter_jax.schema._schema import SceneError, split_key_path
+from scatter_jax.media._grid_fog import GridFog
+from scatter_jax.media._media import BoxFog, EarthAtmosphere, HeightFog
+from scatter_jax.media._phase import CORNETTE_SHANKS_G_RANGE, HG_G_RANGE, CornetteShanksPhase, HenyeyGreensteinPhase
+
+_FOG_FIELDS = {"beta": "beta", "absorption": "absorption", "rho": "rho", "phase.g": "phase.g"}
+_MIE_FIELDS = {"mie.beta": "mie_beta", "mie.absorption": "mie_absorption", "mie.rho": "mie_rho",
+               "mie.phase.g": "mie_phase.g"}
+
+
+@dataclass(frozen=True)
+class Parameter:
+    """One fitted number: where it lives in the scene and how it is bounded."""
+
+    name: str          # as the user named it ("beta", "media[1].phase.g")
+    path: str          # canonical scene path
+    kind: str          # "positive" or "interval"
+    lo: float = 0.0
+    hi: float = 1.0
+    get: Callable = None  # scene -> array (a scalar, or (c,) for coefficients)
+    shape_of: tuple = ()
+
+    def to_unbounded(self, value):
+        value = jnp.asarray(value)
+        if self.kind == "positive":
+            return jnp.log(value)
+        x = (value - self.lo) / (self.hi - self.lo)
+        return jnp.log(x) - jnp.log1p(-x)
+
+    def from_unbounded(self, u):
+        if self.kind == "positive":
+            return jnp.exp(u)
+        return self.lo + (self.hi - self.lo) * jax.nn.sigmoid(u)
+
+
+def _resolve_path(scene, name) -> tuple[str, int, str]:
+    """A user name → (canonical path, medium index, field)."""
+    media = scene.media
+    if name in ("beta", "g", "rho", "absorption"):
+        for i, medium in enumerate(media):
+            if isinstance(medium, (BoxFog, GridFog, HeightFog)):
+                return _resolve_path(scene, f"media[{i}].{'phase.g' if name == 'g' else name}")
+        for i, medium in enumerate(media):
+            if isinstance(medium, EarthAtmosphere):
+                return _resolve_path(scene, f"media[{i}].mie.{'phase.g' if name == 'g' else name}")
+        raise SceneError(f"{name}: the scene has no fog or atmosphere to fit")
+    parts = split_key_path(name)
+    if len(parts) < 3 or parts[0] != "media" or not isinstance(parts[1], int):
+        raise SceneError(f"{name}: expected beta, g, rho, absorption or a path like media[0].phase.g")
+    index = parts[1]
+    if index >= len(media):
+        raise SceneError(f"{name}: the scene has {len(media)} media")
+    rest = ".".join(str(p) for p in parts[2:])
+    fields = _MIE_FIELDS if isinstance(media[index], EarthAtmosphere) else _FOG_FIELDS
+    if rest not in fields:
+        raise SceneError(f"{name}: cannot fit {rest!r} of a {type(media[index]).__name__}; "
+                         f"choose one of {', '.join(fields)}")
+    return f"media[{index}].{rest}", index, fields[rest]
+
+
+def _field_getter(index, field):
+    def get(scene):
+        node = scene.media[index]
+        for attr in field.split("."):
+            node = getattr(node, attr)
+        return node
+    return get
+
+
+def resolve(scene, names) -> list[Parameter]:
+    """Parameters for the names given (validated against the scene)."""
+    out, seen = [], set()
+    for name in names:
+        path, index, field = _resolve_path(scene, name)
+        if path in seen:
+            raise SceneError(f"{name}: fitted twice (it is {path})")
+        seen.add(path)
+        get = _field_getter(index, field)
+        if field.endswith("phase.g"):
+            phase = _field_getter(index, field.rsplit(".", 1)[0])(scene)
+            if isinstance(phase, HenyeyGreensteinPhase):
+                lo, hi = HG_G_RANGE
+            elif isinstance(phase, CornetteShanksPhase):
+                lo, hi = CORNETTE_SHANKS_G_RANGE
+            else:
+                raise SceneError(f"{name}: the phase of {path.rsplit('.', 2)[0]} has no g "
+                                 "(use hg or cornette_shanks)")
+            out.append(Parameter(name, path, "interval", lo, hi, get, ()))
+        else:
+            out.append(Parameter(name, path, "positive", get=get, shape_of=tuple(get(scene).shape)))
+    return out
+
+
+def scalar_value(parameter: Parameter, scene) -> float:
+    """The fitted number's current value: g itself, a coefficient's mean over channels."""
+    return float(np.mean(np.asarray(parameter.get(scene))))
+
+
+def set_values(scene, parameters, values, colour_of=None):
+    """The scene with each parameter set to its scalar value (coefficients keep their colour)."""
+    for parameter, value in zip(parameters, values):
+        current = parameter.get(scene)
+        if parameter.shape_of:
+            colour = colour_of[parameter.path] if colour_of else current / jnp.mean(current)
+            new = (value * colour).astype(current.dtype)
+        else:
+            new = jnp.asarray(value, current.dtype)
+        scene = eqx.tree_at(parameter.get, scene, new)
+    return scene
+
+
+def colours(scene, parameters) -> dict:
+    """The colour (value / mean) of each coefficient parameter, held fixed during a fit."""
+    out = {}
+    for p in parameters:
+        if p.shape_of:
+            current = p.get(scene)
+            mean = jnp.mean(current)
+            out[p.path] = jnp.where(mean > 0, current / jnp.where(mean > 0, mean, 1.0), 1.0)
+    return out
+
+
+def check_start(parameters, values):
+    for p, v in zip(parameters, values):
+        if p.kind == "positive" and not v > 0:
+            raise SceneError(f"{p.name}: starts at {v:g}; a positive parameter needs a positive start "
+                             "(give --init)")
+        if p.kind == "interval" and not p.lo < v < p.hi:
+            raise SceneError(f"{p.name}: starts at {v:g}, outside the open range ({p.lo:g}, {p.hi:g})")
+        if not math.isfinite(v):
+            raise SceneError(f"{p.name}: start {v} is not finite")
