@@ -26,6 +26,7 @@ demo: $(VENV)/.installed-base
 # The fast suite plus the slow tests CI keeps (those marked `slow and ci`), one worker per core
 # (pytest-xdist): most of a test's time is XLA compiling, which runs on one thread.
 test: $(VENV)/.installed-test
+	$(BIN)/ruff check .
 	$(BIN)/python -m pytest -q -n auto -m "not slow or ci"
 
 test-all: $(VENV)/.installed-test

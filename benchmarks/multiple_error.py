@@ -62,7 +62,6 @@ def key(tau, albedo, g):
 def references(refresh):
     path = RESULTS / "multiple_error_references.npz"
     cached = {} if refresh or not path.exists() else dict(np.load(path))
-    changed = False
     for tau in TAUS:
         for albedo in ALBEDOS:
             for g in GS:
@@ -79,7 +78,6 @@ def references(refresh):
                 cached[k] = image
                 cached[k + "_params"] = params
                 cached[k + "_noise"] = np.array(noise)
-                changed = True
                 np.savez_compressed(path, **cached)
     return cached
 

@@ -35,8 +35,8 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 import scatter_jax  # noqa: E402
-from scatter_jax.multiple import _segmented as multiple_segmented  # noqa: E402
 from scatter_jax.integrate._pathtrace import pathtrace_layers  # noqa: E402
+from scatter_jax.multiple import _segmented as multiple_segmented  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 RENDER = {"scattering": "multiple", "samples": 128, "supersample": 2}

@@ -30,11 +30,10 @@ from pathlib import Path
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 import scatter_jax
-from scatter_jax.integrate._march import MAX_RAY_LENGTH_M, _light_source, segment_mean_transmittance, segment_boundaries
 from scatter_jax.geometry._surfaces import first_hit
+from scatter_jax.integrate._march import MAX_RAY_LENGTH_M, _light_source, segment_boundaries, segment_mean_transmittance
 from scatter_jax.lights._shadow_maps import build_shadow_maps
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -44,8 +44,8 @@ def main(argv=None):
     import scatter_jax as sj
     from scatter_jax import io
     from scatter_jax.lights import _solar as solar
-    from scatter_jax.schema._schema import Section
     from scatter_jax.pipeline._sequence import scene_at
+    from scatter_jax.schema._schema import Section
 
     base = json.loads((ROOT / "data" / "scenes" / "default.json").read_text())
     base["camera"].update(width=args.width, height=args.height)

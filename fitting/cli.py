@@ -20,9 +20,6 @@ from scatter_jax.cli._args import ArgumentParser, run_main
 from scatter_jax.schema._schema import SceneError
 
 
-
-
-
 def _parser():
     p = ArgumentParser(prog="scatter-fit", description="Fit a scene's β, g, ρ to target images.")
     p.add_argument("--scene", action="append", required=True, help="scene file (repeat with --target)")

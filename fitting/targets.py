@@ -9,8 +9,8 @@ import math
 import jax.numpy as jnp
 import numpy as np
 
-from scatter_jax.sky import hosek_wilkie
 from scatter_jax.schema._schema import SceneError
+from scatter_jax.sky import hosek_wilkie
 
 
 def parse_hosek_spec(spec: str) -> dict:

@@ -5,14 +5,14 @@ After Guo, Ren, Zhao and Tang, "Efficient Simulation of Light Scattering Effects
 
 from importlib.metadata import PackageNotFoundError, version
 
-from scatter_jax.schema._schema import SceneError as SceneError
+from scatter_jax.integrate._pathtrace import pathtrace as pathtrace
 from scatter_jax.pipeline._batch import render_batch as render_batch
 from scatter_jax.pipeline._render import render as render
 from scatter_jax.pipeline._render import render_layers as render_layers
 from scatter_jax.pipeline._render import trace_count as trace_count
 from scatter_jax.scene._parse import Scene as Scene
 from scatter_jax.scene._parse import load_scene as load_scene
-from scatter_jax.integrate._pathtrace import pathtrace as pathtrace
+from scatter_jax.schema._schema import SceneError as SceneError
 
 try:
     __version__ = version("scatter_jax")

@@ -8,14 +8,13 @@ import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import scene_document
 
 import scatter_jax
 from scatter_jax import SceneError
-from scatter_jax.post import _composite as C
 from scatter_jax.pipeline._render import render_layers, trace_count
 from scatter_jax.pipeline._sequence import scene_at
-
-from conftest import scene_document
+from scatter_jax.post import _composite as C
 
 RNG = np.random.default_rng(7)
 

@@ -12,10 +12,10 @@ import numpy as np
 import pytest
 
 import scatter_jax
-from scatter_jax.schema._schema import SceneError
 from scatter_jax.geometry._surfaces import Box, Ground, Heightfield
 from scatter_jax.integrate._march import march_ray
 from scatter_jax.lights._shadow_maps import build_shadow_maps
+from scatter_jax.schema._schema import SceneError
 
 F64 = jnp.float64
 _hit = jax.jit(lambda surface, origin, direction: surface.hit(origin, direction))

@@ -10,10 +10,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-
-import scatter_jax
 from conftest import scene_document
 from helpers import central_difference, relative_error
+
+import scatter_jax
 
 SAMPLES = 32
 GRADIENT_RTOL = 1e-5

@@ -14,13 +14,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from helpers import central_difference, composite_gauss_legendre, relative_error
 
 import scatter_jax
-from helpers import central_difference, composite_gauss_legendre, relative_error
-from scatter_jax.scene import _parameters as parameters
-from scatter_jax.media._grid_fog import GridFog, attach_lights
 from scatter_jax.integrate._march import march_ray
 from scatter_jax.integrate._pathtrace import pathtrace_layers
+from scatter_jax.media._grid_fog import GridFog, attach_lights
+from scatter_jax.scene import _parameters as parameters
 
 BOX_MIN = np.array([-40.0, -30.0, -10.0])
 BOX_MAX = np.array([50.0, 35.0, 30.0])

@@ -17,9 +17,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from helpers import pinhole_directions
 
 import scatter_jax
-from helpers import pinhole_directions
 from scatter_jax.media._media import EarthAtmosphere
 
 WIDTH, HEIGHT, SAMPLES = 4, 3, 16

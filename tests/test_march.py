@@ -22,11 +22,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import scene_document
+from helpers import composite_gauss_legendre, fisheye_directions, pinhole_directions, relative_rmse
 from scipy.integrate import quad
 
 import scatter_jax
-from conftest import scene_document
-from helpers import composite_gauss_legendre, fisheye_directions, pinhole_directions, relative_rmse
 
 # ----------------------------------------------------------------------------- phase functions (numpy)
 

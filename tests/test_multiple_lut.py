@@ -18,14 +18,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from helpers import central_difference, composite_gauss_legendre, relative_rmse
+from test_march import phase_np
 
 import scatter_jax
-from helpers import central_difference, composite_gauss_legendre, relative_rmse
-from scatter_jax.multiple import _methods as multiple_methods
-from scatter_jax.multiple import _lut as multiple_lut
-from scatter_jax.multiple import _skylight as skylight
 from scatter_jax.integrate._pathtrace import pathtrace_layers
-from test_march import phase_np
+from scatter_jax.multiple import _lut as multiple_lut
+from scatter_jax.multiple import _methods as multiple_methods
+from scatter_jax.multiple import _skylight as skylight
 
 ROOT = Path(__file__).resolve().parents[1]
 SKY_REFERENCE = ROOT / "tests" / "data" / "plane_parallel_sky_reference.npz"

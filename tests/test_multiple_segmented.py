@@ -15,12 +15,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from helpers import central_difference, pinhole_directions, relative_error
 
 import scatter_jax
-from helpers import central_difference, pinhole_directions, relative_error
 from scatter_jax import multiple
-from scatter_jax.multiple import _segmented as ms
 from scatter_jax.integrate._pathtrace import pathtrace_layers
+from scatter_jax.multiple import _segmented as ms
 
 WIDTH, HEIGHT = 16, 12
 REFERENCE_NOISE_CEILING = 0.02

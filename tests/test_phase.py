@@ -16,9 +16,9 @@ import math
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from helpers import composite_gauss_legendre
 from scipy.integrate import romb
 
-from helpers import composite_gauss_legendre
 from scatter_jax.media._phase import CornetteShanksPhase, HenyeyGreensteinPhase, IsotropicPhase, RayleighPhase
 
 HG_GS = (-0.999, -0.9, -0.5, 0.0, 0.5, 0.9, 0.999)

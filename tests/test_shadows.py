@@ -11,13 +11,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from helpers import central_difference, relative_error
 
 import scatter_jax
-from helpers import central_difference, relative_error
-from scatter_jax.lights import _shadow_maps as shadows
 from scatter_jax.geometry._surfaces import occluded
 from scatter_jax.integrate._march import march_ray
 from scatter_jax.integrate._pathtrace import pathtrace_layers
+from scatter_jax.lights import _shadow_maps as shadows
 from scatter_jax.lights._shadow_maps import build_shadow_maps as _build_shadow_maps
 
 F64 = jnp.float64
@@ -261,8 +261,9 @@ def test_shadowed_fog_matches_the_path_tracer():
 def test_shadow_map_resolution_is_checked_and_the_street_rho_override_works(tmp_path):
     with pytest.raises(scatter_jax.SceneError, match=r"lights\[0\]\.shadow_map_resolution: 4 is below 8 texels"):
         scatter_jax.load_scene(_doc([dict(LIGHTS["spot"], shadow_map_resolution=4)], CASTERS))
-    from scatter_jax.schema._schema import set_key_path
     from conftest import scene_document
+
+    from scatter_jax.schema._schema import set_key_path
 
     for key in ("media[0].rho", "media.0.rho"):
         document = scene_document("fig10_street")

@@ -11,16 +11,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import scene_document
 
 import scatter_jax
-from scatter_jax import SceneError
-from scatter_jax import io
+from scatter_jax import SceneError, io
 from scatter_jax.lights import _solar as solar
 from scatter_jax.pipeline._render import render_layers, trace_count
 from scatter_jax.pipeline._sequence import render_sequence, scene_at, sequence_hours
-
-from conftest import scene_document
-
 
 # --- solar position ---------------------------------------------------------------------------------------
 

@@ -289,7 +289,10 @@ def box_fog_inputs(scene):
         raise ValueError("native_limit: RGB mode (3 channels)")
     directions, near, far, _ = scene.camera.rays(1)
     dtype = np.dtype(scene.camera.position.dtype)
-    a = lambda x: np.ascontiguousarray(np.asarray(x, dtype))
+
+    def a(x):
+        return np.ascontiguousarray(np.asarray(x, dtype))
+
     height, width = near.shape[:2]
     args = (a(directions).reshape(-1, 3), a(near).reshape(-1), a(far).reshape(-1), a(scene.camera.position),
             a(fog.box_min), a(fog.box_max), a(fog.beta), a(fog.absorption), dtype.type(fog.rho),
@@ -356,9 +359,12 @@ def check_agreement(document, samples=64, width=64, height=48):
     """Relative RMSE of the native loops (scalar and SIMD) against `scatter_jax.render` in float32 and float64
     (float64 only with x64 enabled); the target is below 1e-4."""
     import copy
+
     import jax
     import jax.numpy as jnp
+
     import scatter_jax as sj
+
     from .tutorial_marcher import relative_rmse
     document = copy.deepcopy(document)
     document["camera"].update(width=width, height=height)
@@ -378,8 +384,10 @@ def compare_speed(document, samples=256, width=320, height=180, repeats=5, chunk
     (rays × segments / time) and each one's time over the native loops' (`..._over_native_*`)."""
     import copy
     import os
+
     import jax
     import jax.numpy as jnp
+
     import scatter_jax as sj
     from scatter_jax.scene._parse import with_render_options
     document = copy.deepcopy(document)

@@ -76,6 +76,7 @@ def reference_worker(args, out_path):
     jax.config.update("jax_enable_x64", True)
     import jax.numpy as jnp
     import numpy as np
+
     import scatter_jax as sj
     from benchmarks.baselines.tutorial_marcher import convergence_check, relative_rmse, render_tutorial
 
@@ -171,6 +172,7 @@ def equal_error_speedups(rows, time_key):
 def sweep(name, document, reference, args):
     import jax.numpy as jnp
     import numpy as np
+
     import scatter_jax as sj
     from benchmarks.baselines.tutorial_marcher import relative_rmse, render_tutorial
 

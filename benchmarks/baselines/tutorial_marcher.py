@@ -186,6 +186,7 @@ def convergence_check(document, width=32, height=18, samples=2048, light_steps=1
     """Relative RMSE between the tutorial and the project, both at high sample counts in float64 (x64 must
     be enabled): their converged answers should agree (< 0.5%)."""
     import copy
+
     import scatter_jax as sj
     document = copy.deepcopy(document)
     document["camera"].update(width=width, height=height)

@@ -8,16 +8,12 @@ from __future__ import annotations
 
 import json
 import os
-import sys
 import time
 
 from scatter_jax.cli import _time as _time_cli
 from scatter_jax.cli._args import ArgumentParser, run_main
-from scatter_jax.schema._schema import SceneError, set_key_path
 from scatter_jax.scene._parse import parse_scene, read_scene_document
-
-
-
+from scatter_jax.schema._schema import SceneError, set_key_path
 
 
 def _parser():
@@ -90,8 +86,7 @@ def run(argv=None) -> int:
         print(json.dumps(scene.document, indent=2))
         return 0
 
-    from scatter_jax import __version__
-    from scatter_jax import io
+    from scatter_jax import __version__, io
     from scatter_jax.pipeline._render import render_layers
 
     if default_output_dir is not None:

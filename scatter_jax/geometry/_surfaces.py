@@ -20,7 +20,7 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from scatter_jax.geometry._intersect import stable_quadratic_roots, safe_reciprocal
+from scatter_jax.geometry._intersect import safe_reciprocal, stable_quadratic_roots
 
 
 class Surface(eqx.Module):

@@ -69,9 +69,9 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
-from scatter_jax.media import _transmittance as tr
 from scatter_jax.geometry._surfaces import first_hit, occluded
 from scatter_jax.integrate._march import MAX_RAY_LENGTH_M, light_transmittance
+from scatter_jax.media import _transmittance as tr
 from scatter_jax.media._grid_fog import GridFog, attach_lights
 from scatter_jax.media._media import BoxFog, EarthAtmosphere, HeightFog
 from scatter_jax.media._phase import CornetteShanksPhase, HenyeyGreensteinPhase, IsotropicPhase, RayleighPhase

@@ -19,8 +19,8 @@ import equinox as eqx
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from scatter_jax.media import _transmittance as tr
 from scatter_jax.geometry._intersect import altitude_above_planet, ray_box, ray_sphere_about_planet, safe_reciprocal
+from scatter_jax.media import _transmittance as tr
 from scatter_jax.media._phase import Phase, RayleighPhase
 
 # A column along a path that never leaves an unbounded medium (see `transmittance.slant_column`).

@@ -60,10 +60,15 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from scatter_jax.integrate._march import MAX_RAY_LENGTH_M, segment_mean_transmittance, segment_boundaries, light_transmittance
+from scatter_jax.integrate._march import (
+    MAX_RAY_LENGTH_M,
+    light_transmittance,
+    segment_boundaries,
+    segment_mean_transmittance,
+)
 from scatter_jax.media._media import BoxFog, EarthAtmosphere, HeightFog
-from scatter_jax.multiple._source import MultipleSource, medium_orders
 from scatter_jax.media._phase import CornetteShanksPhase, HenyeyGreensteinPhase, IsotropicPhase, RayleighPhase
+from scatter_jax.multiple._source import MultipleSource, medium_orders
 
 LUT_ALTITUDES = 32  # altitude rows of each layered medium's table (Hillaire: 32)
 LUT_COS_ZENITHS = 32  # cos sun zenith nodes over [−1, 1] (Hillaire: 32)

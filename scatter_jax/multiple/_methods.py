@@ -29,8 +29,14 @@ from scatter_jax.multiple import _lut as multiple_lut
 from scatter_jax.multiple import _segmented as multiple_segmented
 from scatter_jax.multiple import _skylight as skylight
 from scatter_jax.multiple._segmented import FogRegion, bounded, delta_m_phase, region_box, serves_region
-from scatter_jax.multiple._source import (DEFAULT_TRACED_ORDERS, MultipleOptions, MultipleSource, SumOfSources,
-                                          unresolved_orders)
+from scatter_jax.multiple._source import (
+    DEFAULT_TRACED_ORDERS,
+    MultipleOptions,
+    MultipleSource,
+    SumOfSources,
+    unresolved_orders,
+)
+
 
 def unserved_lights(media, lights, options: MultipleOptions) -> list[tuple[int, int]]:
     """(medium index, light index) of the positional lights whose multiple scattering in a height fog is left

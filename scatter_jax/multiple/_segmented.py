@@ -83,8 +83,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from scatter_jax.geometry._intersect import ray_box
-from scatter_jax.integrate._march import segment_mean_transmittance, light_transmittance
 from scatter_jax.geometry._surfaces import Ground
+from scatter_jax.integrate._march import light_transmittance, segment_mean_transmittance
 from scatter_jax.media._grid_fog import GridFog
 from scatter_jax.media._media import BoxFog, HeightFog
 from scatter_jax.multiple._source import MultipleSource, medium_orders, region_orders

@@ -27,8 +27,17 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
+from scatter_jax.multiple._lut import (
+    SkyAverage,
+    VoxelLUT,
+    component_betas,
+    component_cosines,
+    fibonacci_sphere,
+    in_scattered,
+    is_bounded_fog,
+    voxel_centres,
+)
 from scatter_jax.multiple._source import MultipleSource
-from scatter_jax.multiple._lut import SkyAverage, VoxelLUT, component_betas, component_cosines, fibonacci_sphere, in_scattered, is_bounded_fog, voxel_centres
 
 
 def mean_box_transmittance(fog, grid: int, directions: int) -> VoxelLUT:

@@ -16,8 +16,8 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from scatter_jax.scene import _parameters as P
 from scatter_jax.pipeline._render import render
+from scatter_jax.scene import _parameters as P
 from scatter_jax.scene._parse import Scene
 
 

@@ -14,13 +14,13 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
+from scatter_jax.integrate._march import MAX_RAY_LENGTH_M, march_ray
+from scatter_jax.lights._shadow_maps import build_shadow_maps
+from scatter_jax.media._grid_fog import attach_lights
+from scatter_jax.multiple._methods import prepare_multiple
 from scatter_jax.post import _noise as noise
 from scatter_jax.post._blur import bilateral_blur, light_guide
-from scatter_jax.media._grid_fog import attach_lights
-from scatter_jax.integrate._march import MAX_RAY_LENGTH_M, march_ray
-from scatter_jax.multiple._methods import prepare_multiple
 from scatter_jax.scene._parse import Scene, with_render_options
-from scatter_jax.lights._shadow_maps import build_shadow_maps
 
 _traces = 0
 

@@ -19,9 +19,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from scatter_jax.lights import _solar as solar
-from scatter_jax.schema._schema import Section, SceneError
 from scatter_jax.pipeline._render import render_layers
 from scatter_jax.scene._parse import Scene
+from scatter_jax.schema._schema import SceneError, Section
 
 MAX_FRAMES = 10000
 

@@ -54,8 +54,8 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from scatter_jax.lights._lights import DirectionalLight
 from scatter_jax.integrate._march import light_transmittance, march_ray
+from scatter_jax.lights._lights import DirectionalLight
 
 COMPOSITE_MODES = ("paper", "physical", "none")
 

@@ -23,10 +23,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from scatter_jax.schema._schema import SceneError, split_key_path
 from scatter_jax.media._grid_fog import GridFog
 from scatter_jax.media._media import BoxFog, EarthAtmosphere, HeightFog
 from scatter_jax.media._phase import CORNETTE_SHANKS_G_RANGE, HG_G_RANGE, CornetteShanksPhase, HenyeyGreensteinPhase
+from scatter_jax.schema._schema import SceneError, split_key_path
 
 _FOG_FIELDS = {"beta": "beta", "absorption": "absorption", "rho": "rho", "phase.g": "phase.g"}
 _MIE_FIELDS = {"mie.beta": "mie_beta", "mie.absorption": "mie_absorption", "mie.rho": "mie_rho",

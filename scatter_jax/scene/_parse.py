@@ -8,31 +8,39 @@ Every key, its unit and default are documented in README.md ("The scene file").
 from __future__ import annotations
 
 import copy
+import dataclasses
 import hashlib
 import json
 import math
 import os
 import warnings
-import dataclasses
 from dataclasses import dataclass, replace
 
 import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 
-from scatter_jax.post import _spectral as spectral
-from scatter_jax.schema._schema import REQUIRED, SceneError, Section, describe
-from scatter_jax.lights import _solar as solar
 from scatter_jax.geometry._camera import Camera
-from scatter_jax.post._composite import Composite, parse_composite
 from scatter_jax.geometry._surfaces import Box, Ground, Heightfield
+from scatter_jax.lights import _solar as solar
 from scatter_jax.lights._lights import SUN_IRRADIANCE_RGB, DirectionalLight, PointLight, SpotLight
+from scatter_jax.lights._shadow_maps import DEFAULT_RESOLUTION as DEFAULT_SHADOW_MAP_RESOLUTION
+from scatter_jax.lights._shadow_maps import shadow_casters
 from scatter_jax.media._grid_fog import GridFog
 from scatter_jax.media._media import BoxFog, EarthAtmosphere, HeightFog
+from scatter_jax.media._phase import (
+    CORNETTE_SHANKS_G_RANGE,
+    HG_G_RANGE,
+    CornetteShanksPhase,
+    HenyeyGreensteinPhase,
+    IsotropicPhase,
+    RayleighPhase,
+)
 from scatter_jax.multiple import MULTIPLE_METHODS, MultipleOptions, resolve_orders, unserved_lights
-from scatter_jax.lights._shadow_maps import DEFAULT_RESOLUTION as DEFAULT_SHADOW_MAP_RESOLUTION, shadow_casters
+from scatter_jax.post import _spectral as spectral
+from scatter_jax.post._composite import Composite, parse_composite
+from scatter_jax.schema._schema import REQUIRED, SceneError, Section, describe
 from scatter_jax.sky._background import HosekWilkieSky, spectral_resampling
-from scatter_jax.media._phase import CORNETTE_SHANKS_G_RANGE, HG_G_RANGE, CornetteShanksPhase, HenyeyGreensteinPhase, IsotropicPhase, RayleighPhase
 
 # Earth, as in Hillaire 2020 ("A Scalable and Production Ready Sky and Atmosphere Rendering Technique").
 EARTH_PLANET_RADIUS_M = 6360e3

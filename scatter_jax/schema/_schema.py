@@ -11,9 +11,9 @@ import difflib
 import math
 import os
 import re
+from typing import Any
 
 import numpy as np
-from typing import Any
 
 
 class SceneError(ValueError):

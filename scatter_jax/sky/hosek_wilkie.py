@@ -48,8 +48,8 @@ The computation runs in the floating dtype of the inputs (float32 unless given f
 from __future__ import annotations
 
 import functools
-from importlib import resources
 import math
+from importlib import resources
 from pathlib import Path
 
 import equinox as eqx
