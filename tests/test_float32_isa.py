@@ -22,6 +22,7 @@ SELECTION = [
     "test_hard_cases.py::test_float32_matches_float64",
     "test_hard_cases.py::test_tiny_and_huge_boxes",
     "test_hard_cases.py::test_henyey_greenstein_range_ends",
+    "test_hard_cases.py::test_rays_tangent_to_spheres",
     "test_phase.py::test_between_holds_the_peak_in_float32",
     "test_phase.py::test_normalised_float32",
 ]

@@ -257,6 +257,13 @@ def _dip_deg(altitude_m, radius_m):
 # Rows 0.17° above and below a tangent ray (fov 0.5°), the middle row within 0.01° of it: the ray grazing the
 # ground from 10 km (upper rows pass, lower rows hit the ground), the ray grazing the top of the atmosphere
 # from 300 km (upper rows miss the atmosphere: black; lower rows cross a thin shell). Finite, gradients match.
+# float32 against float64: a chord of a sphere of radius R by a ray that passes Δ inside it has length
+# ≈ 2√(2RΔ), and its relative error from float32's rounding of the ray (u·R absolute) is ≈ u·R/(2Δ), which
+# grows without bound toward tangency; at these rows, measured 1.85e-5–1.87e-5 (limb) and 1.84e-3 (top) under
+# every XLA CPU ISA (test_float32_isa.py): asserted at 5e-5 and 5e-3, not derived from a bound.
+TANGENT_F32_RTOL = {"planet": 5e-5, "top": 5e-3}
+
+
 @pytest.mark.parametrize("tangent_to", ["planet", "top"])
 def test_rays_tangent_to_spheres(tangent_to):
     altitude, radius = (10e3, PLANET_M) if tangent_to == "planet" else (300e3, TOP_M)
@@ -268,6 +275,7 @@ def test_rays_tangent_to_spheres(tangent_to):
     else:
         assert image.min() > 0
     check_finite_differences(scene, value, grads)
+    check_float32(document, image, rtol=TANGENT_F32_RTOL[tangent_to])
 
 
 @pytest.mark.skip(reason="point-light spheres and spot cones were not part of the renderer this suite was "

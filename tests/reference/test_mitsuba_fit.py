@@ -63,7 +63,8 @@ RMSE_TOLERANCE = 0.025
 NOISE_CEILING = 0.05  # a target noisier than this is not the one the tolerances were measured on
 MAX_STEPS = 50
 RENDER = {"samples": 128, "scattering": "single", "supersample": 4, "jitter": "none", "seed": 0}
-# Mitsuba samples per pixel: the CI case is cheap (~4 s, ~3.5% noise), the others ~1.7–2.5% noise.
+# Mitsuba samples per pixel: ~4 s and ~3.5% noise for the first case, ~1.7–2.5% for the others (slow only;
+# the CI case below reads a cached target).
 CI_SPP = 1024
 SPP = 4096
 
@@ -71,7 +72,7 @@ HG = ("hg", 0.55)
 CORNETTE_SHANKS = ("cornette_shanks", 0.7)
 
 CASES = [
-    pytest.param("outside", HG, CI_SPP, marks=pytest.mark.slow, id="outside-hg"),
+    pytest.param("outside", HG, CI_SPP, marks=pytest.mark.slow, id="outside-hg"),  # its CI twin: cached, below
     pytest.param("outside", CORNETTE_SHANKS, SPP, marks=pytest.mark.slow, id="outside-cs"),
     pytest.param("inside", HG, SPP, marks=pytest.mark.slow, id="inside-hg"),
     pytest.param("inside", CORNETTE_SHANKS, SPP, marks=pytest.mark.slow, id="inside-cs"),
@@ -167,3 +168,24 @@ def test_cli_recovers_beta_and_g(tmp_path, record_property):
     check_recovered(result["params"], result["std"], phase[1])
     assert result["relative_rmse"][0] <= RMSE_TOLERANCE + 1.5 * noise
     assert result["converged"] is True, f"{result['message']} (β and g recovered: {result['params']})"
+
+
+# The CI case: the fit from a cached Mitsuba target (single scattering, 16384 spp, 16×12; written by
+# benchmarks/make_mitsuba_ci_references.py), so that CI runs the fit against another renderer's image without
+# rendering it live. The same start, tolerances and checks as the cases above.
+CI_REFERENCES = REPO / "tests" / "data" / "mitsuba_ci_references.npz"
+
+
+@pytest.mark.slow
+@pytest.mark.ci
+def test_fit_recovers_beta_and_g_from_cached_mitsuba():
+    with np.load(CI_REFERENCES) as cached:
+        target, noise = np.asarray(cached["single_outside_hg"], np.float32), float(cached["single_outside_hg_noise"])
+    doc = scene_doc("outside", HG)
+    doc["camera"]["width"], doc["camera"]["height"] = target.shape[1], target.shape[0]
+    result = fit_api(doc, target)
+    print(f"\ncached Mitsuba target 16×12: β {result.params['beta']:.6g}, g {result.params['g']:.5f}, "
+          f"{result.steps} steps, relative RMSE {result.relative_rmse[0]:.4f}")
+    check_recovered(result.params, result.std, HG[1])
+    assert result.relative_rmse[0] <= RMSE_TOLERANCE + 1.5 * noise
+    assert result.converged, result.message

@@ -19,6 +19,7 @@ half of it Mitsuba's), 70 s for Cornette–Shanks.
 from __future__ import annotations
 
 import time
+from pathlib import Path
 
 import jax.numpy as jnp
 import numpy as np
@@ -90,3 +91,29 @@ def test_multiple_scattering_matches_mitsuba(camera, phase, beta, record_propert
         f"relative RMSE {rmse:.4f} > {RMSE_NOISE_FACTOR} × noise {combined:.4f} + {RMSE_TOLERANCE}")
     assert np.all(np.abs(means) <= MEAN_TOLERANCE), f"image means differ by {means}"
     assert ratio > 1.5  # multiple scattering matters here: the test is not one of single scattering
+
+
+# The CI case: the path tracer against a cached Mitsuba `volpath` render of the HG box seen from outside at
+# 16×12, all orders, 65536 spp (benchmarks/make_mitsuba_ci_references.py writes it; 68 s to render live).
+# The path tracer's own noise at 8192 spp is ~2%; the same tolerances as the slow cases.
+CI_REFERENCES = Path(__file__).resolve().parents[1] / "data" / "mitsuba_ci_references.npz"
+
+
+@pytest.mark.slow
+@pytest.mark.ci
+def test_path_tracer_matches_cached_mitsuba():
+    with np.load(CI_REFERENCES) as cached:
+        reference, noise = np.asarray(cached["volpath_outside_hg"], float), float(cached["volpath_outside_hg_noise"])
+    doc = box_fog_doc("outside", phase=HG, beta=GREY, width=reference.shape[1], height=reference.shape[0])
+    scene = scatter_jax.load_scene(doc, dtype=jnp.float32)
+    layers = pathtrace_layers(scene, 8192, seed=0, supersample=4)
+    ours = np.asarray(layers["radiance"], float)
+    ours_noise = float(np.sqrt(np.asarray(layers["variance"], float).mean()) / np.sqrt(np.mean(ours ** 2)))
+    combined = float(np.hypot(ours_noise, noise))
+    rmse = relative_rmse(ours, reference)
+    means = mean_difference(ours, reference)
+    print(f"\ncached Mitsuba, HG outside 16×12: relative RMSE {rmse:.4f} (noise {combined:.4f}), "
+          f"mean difference {np.array2string(means, precision=5)}")
+    assert noise < NOISE_CEILING and ours_noise < NOISE_CEILING
+    assert rmse <= RMSE_NOISE_FACTOR * combined + RMSE_TOLERANCE, (rmse, combined)
+    assert np.all(np.abs(means) <= MEAN_TOLERANCE), f"image means differ by {means}"

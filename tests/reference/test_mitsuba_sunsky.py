@@ -35,7 +35,11 @@ import jax.numpy as jnp  # noqa: E402
 
 from scatter_jax.sky import hosek_wilkie as hw  # noqa: E402
 
-TOLERANCE = 1e-3  # max relative deviation after the fitted scale
+# Max relative deviation after the fitted scale. Both sides evaluate the model in float32 (Mitsuba's scalar_rgb
+# and scalar_spectral are float32): a quintic Bézier blend in turbidity and elevation of nine coefficients, then
+# Eq. 9's products of exponentials, some 30 roundings each, so a few hundred ulps between two implementations
+# that order them differently: 2e-5 ≈ 340 ulps (measured 1.0e-6–3.3e-6 in RGB, 5.7e-6–7.9e-6 spectral).
+TOLERANCE = 2e-5
 SCALE_TOLERANCE = 1e-5  # the fitted scale vs sky_scale / 106.75
 SUN_AZIMUTH_DEG = 35.0
 
