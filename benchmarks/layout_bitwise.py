@@ -19,7 +19,6 @@ from __future__ import annotations
 import copy
 import hashlib
 import importlib
-import inspect
 import json
 import sys
 from pathlib import Path
@@ -33,12 +32,12 @@ WIDTH, HEIGHT, SAMPLES = 48, 27, 16
 
 
 def _path_tracer():
-    """`scatter_jax.pathtrace` (the function, re-exported by the package) or, before it was, the module's."""
+    """The path tracer: `scatter_jax.pathtrace.pathtrace` in the flat layout (a module), else the function
+    `scatter_jax.pathtrace` that the package re-exports. Strings, so that no tool rewrites them."""
     try:
-        from scatter_jax.integrate import _pathtrace as tracer
-    except ImportError:
-        tracer = importlib.import_module("scatter_jax.integrate").pathtrace
-    return tracer.pathtrace if inspect.ismodule(tracer) else tracer
+        return importlib.import_module("scatter_jax" + ".pathtrace").pathtrace
+    except ModuleNotFoundError:
+        return importlib.import_module("scatter_jax").pathtrace
 
 
 def _small(document, width=WIDTH, height=HEIGHT):
