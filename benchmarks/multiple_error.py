@@ -23,6 +23,7 @@ from __future__ import annotations
 import argparse
 import json
 import statistics
+import sys
 import time
 from pathlib import Path
 
@@ -33,6 +34,9 @@ import scatter_jax as sj
 from scatter_jax.integrate._pathtrace import pathtrace_layers
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "tests"))
+from helpers import relative_rmse  # noqa: E402  (tests/helpers.py: the one home of relative RMSE)
+
 RESULTS = ROOT / "benchmarks" / "results"
 TAUS = (0.3, 1.0, 3.0, 10.0)
 ALBEDOS = (0.5, 0.9, 0.99)
@@ -80,10 +84,6 @@ def references(refresh):
                 cached[k + "_noise"] = np.array(noise)
                 np.savez_compressed(path, **cached)
     return cached
-
-
-def relative_rmse(a, b):
-    return float(np.sqrt(np.mean((a - b) ** 2)) / np.sqrt(np.mean(b ** 2)))
 
 
 def timed(scene, **options):

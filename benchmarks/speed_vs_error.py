@@ -72,7 +72,8 @@ def worker(name, sample_counts, repeats):
     import numpy as np
 
     import scatter_jax as sj
-    from fitting import relative_rmse
+    sys.path.insert(0, str(ROOT / "tests"))
+    from helpers import relative_rmse  # tests/helpers.py: the one home of relative RMSE
 
     document = scene_documents()[name]
     reference = np.asarray(sj.render(sj.load_scene(document, dtype=jnp.float64), samples=REFERENCE_SAMPLES,

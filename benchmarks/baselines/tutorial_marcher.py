@@ -23,12 +23,17 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import sys
+from pathlib import Path
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 
 from scatter_jax.integrate._march import MAX_RAY_LENGTH_M
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "tests"))
+from helpers import relative_rmse as relative_rmse  # noqa: E402  (tests/helpers.py, the one home; re-exported)
 
 VIEW_TRANSMITTANCE_FORMS = ("midpoint", "segment_end")
 
@@ -172,14 +177,6 @@ def render_tutorial(scene, samples, light_steps=16, view_transmittance="midpoint
         raise ValueError(f"view_transmittance: {view_transmittance!r} not in {VIEW_TRANSMITTANCE_FORMS}")
     return _render(dataclasses.replace(scene, document=None), int(samples), int(light_steps),
                    view_transmittance)
-
-
-def relative_rmse(a, b):
-    """sqrt(mean((a − b)²)) / sqrt(mean(b²))."""
-    import numpy as np
-    a = np.asarray(a, np.float64)
-    b = np.asarray(b, np.float64)
-    return float(np.sqrt(np.mean((a - b) ** 2)) / np.sqrt(np.mean(b ** 2)))
 
 
 def convergence_check(document, width=32, height=18, samples=2048, light_steps=128):

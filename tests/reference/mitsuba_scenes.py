@@ -23,8 +23,13 @@ from __future__ import annotations
 
 import copy
 import math
+import sys
+from pathlib import Path
 
 import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from helpers import relative_rmse as relative_rmse  # noqa: E402  (tests/helpers.py, the one home; re-exported)
 
 # Points of a tabphase table: linear interpolation of a g = 0.7 Cornette–Shanks lobe on this grid is
 # accurate to ~1e-5 relative (the lobe's width in cos θ is ~(1 − g)²/g ≈ 0.13).
@@ -208,13 +213,6 @@ def render_mitsuba(doc, spp, seeds=(0, 1), **scene_options):
     scale = math.sqrt(np.mean(mean ** 2))
     noise = math.sqrt(variance / n) / scale if scale > 0 else math.nan
     return mean, noise
-
-
-def relative_rmse(a, b):
-    """sqrt(mean((a − b)²)) / sqrt(mean(b²)) over all pixels and channels."""
-    a = np.asarray(a, float)
-    b = np.asarray(b, float)
-    return float(np.sqrt(np.mean((a - b) ** 2)) / np.sqrt(np.mean(b ** 2)))
 
 
 def mean_difference(a, b):
