@@ -14,7 +14,9 @@ Mitsuba 3's `sunsky` is compared in tests/reference/test_mitsuba_sunsky.py.
 
 from __future__ import annotations
 
+import hashlib
 import math
+from pathlib import Path
 
 import jax
 
@@ -140,15 +142,24 @@ def test_control_points_at_the_ends():
     np.testing.assert_array_equal(hw.WAVELENGTHS_NM, TABLES["wavelengths_nm"])
 
 
+# SHA-256 of the packaged tables and their licence (as copied from the shared data folder).
+TABLES_SHA256 = "595a091a913402ad198f298933976d782c688458b7f4cd6ea862ed74f1550191"
+LICENSE_SHA256 = "035fce773acc40e73f20076caa26b04a87310193e5b6826e694e350cf502c245"
+# The shared data folder sits beside the repository (in development and in CI).
+SHARED = Path(__file__).resolve().parents[2] / "shared" / "data" / "hosek_wilkie"
+
+
 def test_table_copy_is_the_shared_one():
-    shared = "/work/shared/data/hosek_wilkie/hosek_wilkie_2012.npz"
-    try:
-        with np.load(shared) as f:
-            for name in f.files:
-                np.testing.assert_array_equal(f[name], TABLES[name])
-    except FileNotFoundError:
-        pytest.skip("no shared copy of the tables on this machine")
-    assert (hw.DATA_PATH.parent / "LICENSE.hosek_wilkie").is_file()
+    """The packaged tables are the recorded ones, with their licence; where the shared copy is present beside
+    the repository, the packaged files are byte for byte its."""
+    packaged = hw.DATA_PATH.read_bytes()
+    licence = hw.DATA_PATH.parent / "LICENSE.hosek_wilkie"
+    assert hashlib.sha256(packaged).hexdigest() == TABLES_SHA256
+    assert licence.is_file() and hashlib.sha256(licence.read_bytes()).hexdigest() == LICENSE_SHA256
+    if (SHARED / "hosek_wilkie_2012.npz").is_file():
+        assert (SHARED / "hosek_wilkie_2012.npz").read_bytes() == packaged
+    if (SHARED / "LICENSE").is_file():
+        assert (SHARED / "LICENSE").read_bytes() == licence.read_bytes()
 
 
 # --------------------------------------------------------------------------------------------------
