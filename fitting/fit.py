@@ -1,6 +1,7 @@
 r"""Fitting β, g, ρ (and an exposure) so that renders match target images.
 
-The residual of view k is $r_k = w_k\,(e\cdot I_k(\theta) - T_k)/\mathrm{rms}(T_k)$ (or the difference of logs),
+The residual of view k is $r_k = w_k\,(e\cdot I_k(\theta) - T_k)/\mathrm{rms}(T_k)$ (or the difference of logs;
+`residuals.residuals`),
 with $w_k$ per-pixel weights (0 where masked or where the target is not finite) and $e$ the exposure
 nuisance: `fixed` (1), `free` (one scale) or `rgb` (one per channel). The solver minimises ½Σ‖r_k‖² over
 unbounded coordinates (see `params.py`); Jacobians are forward mode (few parameters, many pixels).
@@ -27,6 +28,7 @@ import scatter_jax as sj
 from scatter_jax.schema._schema import SceneError
 
 from . import params as P
+from .residuals import SPACES, residuals
 from .solvers import SOLVERS, solve
 
 EXPOSURE_MODES = ("fixed", "free", "rgb")
@@ -112,7 +114,7 @@ def fit_views(views: list[View], free=("beta", "g"), *, init: dict | None = None
         raise SceneError(f"solver: {solver!r} is not one of {', '.join(SOLVERS)}")
     if exposure not in EXPOSURE_MODES:
         raise SceneError(f"exposure: {exposure!r} is not one of {', '.join(EXPOSURE_MODES)}")
-    if space not in ("linear", "log"):
+    if space not in SPACES:
         raise SceneError(f"space: {space!r} is not 'linear' or 'log'")
     if not free:
         raise SceneError("fit: name at least one parameter")
@@ -139,12 +141,7 @@ def fit_views(views: list[View], free=("beta", "g"), *, init: dict | None = None
             image = sj.render(P.set_values(scene, ps, values, colour))
             if n_exposure:
                 image = image * jnp.exp(u[n_params:])
-            if space == "log":
-                eps = 1e-6 * scale
-                difference = (jnp.log(image + eps) - jnp.log(target + eps))
-            else:
-                difference = (image - target) / scale
-            pieces.append((weights * difference).reshape(-1))
+            pieces.append(residuals(image, target, weights, scale, space))
         return jnp.concatenate(pieces)
 
     args = (prepared, colours)

@@ -1,4 +1,8 @@
-"""Residuals between a render and a target image, and the project's error measure.
+"""The fitter's residual, and the project's error measure.
+
+`residuals` is the residual vector `fit_views` minimises (one view): w·(image − target)/scale in linear
+radiance, w·(log(image + ε) − log(target + ε)) with ε = 1e-6·scale in log radiance, where scale is the
+target's weighted RMS.
 
 Relative RMSE, used in every test and benchmark: sqrt(mean over pixels and channels of (render − reference)²)
 / sqrt(mean of reference²), over the whole image.
@@ -7,6 +11,8 @@ Relative RMSE, used in every test and benchmark: sqrt(mean over pixels and chann
 from __future__ import annotations
 
 import jax.numpy as jnp
+
+SPACES = ("linear", "log")
 
 
 def relative_rmse(image, reference):
@@ -18,16 +24,15 @@ def relative_rmse(image, reference):
     return jnp.sqrt(jnp.mean((image - reference) ** 2)) / jnp.sqrt(jnp.mean(reference ** 2))
 
 
-def residuals(image, target, weights=None, space="linear", epsilon=1e-12):
-    """Flattened residuals w·(image − target) in linear radiance, or in log radiance (`space="log"`)."""
-    image = jnp.asarray(image)
-    target = jnp.asarray(target)
+def residuals(image, target, weights, scale, space="linear"):
+    """Flattened residuals of one view, as `fit_views` minimises them: `weights`·(image − target)/`scale`
+    (`space="linear"`) or `weights`·(log(image + ε) − log(target + ε)), ε = 1e-6·`scale` (`space="log"`);
+    `scale` is the target's weighted RMS."""
     if space == "log":
-        difference = jnp.log(image + epsilon) - jnp.log(target + epsilon)
+        eps = 1e-6 * scale
+        difference = (jnp.log(image + eps) - jnp.log(target + eps))
     elif space == "linear":
-        difference = image - target
+        difference = (image - target) / scale
     else:
         raise ValueError(f"space: {space!r} is not 'linear' or 'log'")
-    if weights is not None:
-        difference = difference * jnp.asarray(weights)
-    return difference.reshape(-1)
+    return (weights * difference).reshape(-1)
