@@ -2,6 +2,7 @@
 
 import copy
 import json
+import warnings
 
 import jax.numpy as jnp
 import pytest
@@ -125,3 +126,20 @@ def test_traced_numbers_and_dtype():
     spectral = sj.load_scene(with_change("render.spectral", {"wavelengths": 8}))
     assert spectral.media[0].beta.shape == (8,)
     assert spectral.channels_to_rgb.shape == (8, 3)
+
+
+def test_rayleigh_beta_in_spectral_mode_warns_that_it_is_ignored():
+    """Spectral mode computes Rayleigh scattering from the wavelengths: a given rayleigh.beta is not used."""
+    document = with_change("media", [{"kind": "box_fog", "min": [-1, -1, -1], "max": [1, 1, 1], "beta": 0.01},
+                                     {"kind": "earth_atmosphere", "rayleigh": {"beta": [1e-5, 2e-5, 3e-5]}}])
+    spectral = copy.deepcopy(document)
+    spectral["render"]["spectral"] = {"wavelengths": 4}
+    with pytest.warns(UserWarning, match=r"^media\[1\]\.rayleigh\.beta: ignored in spectral mode") as record:
+        sj.load_scene(spectral)
+    assert len(record) == 1 and "\n" not in str(record[0].message)
+    assert record[0].filename == __file__  # points at the caller's load_scene
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        sj.load_scene(document)  # RGB mode uses it
+        del spectral["media"][1]["rayleigh"]["beta"]
+        sj.load_scene(spectral)  # nothing given, nothing ignored

@@ -212,6 +212,10 @@ def _earth_atmosphere(s: Section, ch):
     if ch.wavelengths_nm is None:
         rayleigh_beta = ch.from_rgb(rayleigh_rgb)
     else:  # Eq. (1) with standard constants; see spectral.rayleigh_scattering_coefficient
+        if "beta" in r.data:
+            warnings.warn(f"{r.key_path('beta')}: ignored in spectral mode (render.spectral is set): Rayleigh "
+                          "scattering is computed from the wavelengths (README, RGB and spectral modes)",
+                          stacklevel=4)
         rayleigh_beta = jnp.asarray(spectral.rayleigh_scattering_coefficient(lambdas), dt)
 
     m = s.section("mie", {})
