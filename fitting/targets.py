@@ -36,11 +36,13 @@ def hosek_wilkie_target(spec: str, scene, supersample: int = 2) -> np.ndarray:
     """(H, W, 3) Hošek–Wilkie radiance seen by the scene's camera; NaN where any sub-ray is below the
     horizon."""
     values = parse_hosek_spec(spec)
-    if not scene.lights:
-        raise SceneError(f"{spec}: the scene has no light to take the sun's direction from")
-    sun = np.asarray(scene.lights[0].to_light, float)
+    index = next((i for i, light in enumerate(scene.lights) if not light.positional), None)
+    if index is None:
+        raise SceneError(f"{spec}: lights: the scene has no directional light to take the sun's direction from")
+    sun = np.asarray(scene.lights[index].to_light, float)
     if math.asin(max(-1.0, min(1.0, sun[2]))) < 0:
-        raise SceneError(f"{spec}: the sun (lights[0].to_light) is below the horizon; the model needs it above")
+        raise SceneError(f"{spec}: the sun (lights[{index}].to_light) is below the horizon; the model needs it "
+                         "above")
     directions, _, _, valid = scene.camera.rays(supersample)
     radiance = hosek_wilkie.radiance(jnp.asarray(directions, jnp.float32), jnp.asarray(sun, jnp.float32),
                                      values["turbidity"], values["albedo"]) * hosek_wilkie.MITSUBA_RGB_SCALE

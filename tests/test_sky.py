@@ -68,3 +68,18 @@ def test_hosek_target_leaves_out_the_ground():
         parse_hosek_spec("hosek:turbidity=11")
     with pytest.raises(sj.SceneError, match="expected hosek:turbidity=T,albedo=A"):
         parse_hosek_spec("hosek:turb=3")
+
+
+def test_hosek_target_takes_the_sun_from_the_first_directional_light():
+    """Not from lights[0] when that is a point light; a scene with no directional light is an error."""
+    document = copy.deepcopy(SCENE)
+    del document["sky"]
+    point = {"kind": "point", "position": [0.0, 5.0, 3.0], "intensity": [10.0, 10.0, 10.0], "range": 20.0}
+    spec = "hosek:turbidity=3,albedo=0.1"
+    expected = hosek_wilkie_target(spec, sj.load_scene(document))
+    document["lights"] = [point, {"kind": "directional", "to_light": SUN}]
+    np.testing.assert_array_equal(hosek_wilkie_target(spec, sj.load_scene(document)), expected)
+    document["lights"] = [point]
+    with pytest.raises(sj.SceneError, match="lights: the scene has no directional light") as info:
+        hosek_wilkie_target(spec, sj.load_scene(document))
+    assert "\n" not in str(info.value)
