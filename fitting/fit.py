@@ -174,11 +174,17 @@ def fit_views(views: list[View], free=("beta", "g"), *, init: dict | None = None
     std, correlation, condition, degeneracy = _uncertainty(jac, residual, n_used, names, views, free)
     elapsed = time.perf_counter() - began
 
-    reported = {}
-    for p, v in zip(parameters, values):
+    # A coloured coefficient is fitted as one scale times its colour: its value and its 1σ are reported per
+    # channel (σ of the scale times each channel's colour), so both have the value's shape and units.
+    reported, reported_std = {}, dict(zip(names, std))
+    for p, v, sigma in zip(parameters, values, std):
         if p.shape_of:
             colour = np.asarray(colours[0][p.path])
-            reported[p.name] = float(v) if np.allclose(colour, 1.0) else [float(x) for x in v * colour]
+            if np.allclose(colour, 1.0):
+                reported[p.name] = float(v)
+            else:
+                reported[p.name] = [float(x) for x in v * colour]
+                reported_std[p.name] = None if sigma is None else [float(x) for x in sigma * colour]
         else:
             reported[p.name] = float(v)
     rmses = []
@@ -189,7 +195,7 @@ def fit_views(views: list[View], free=("beta", "g"), *, init: dict | None = None
         mask = np.asarray(weights) > 0
         rmses.append(float(np.sqrt(np.mean((np.asarray(image)[mask] - np.asarray(target)[mask]) ** 2))
                            / np.sqrt(np.mean(np.asarray(target)[mask] ** 2))))
-    return FitResult(params=reported, std=dict(zip(names, std)), correlation=correlation, names=names,
+    return FitResult(params=reported, std=reported_std, correlation=correlation, names=names,
                      loss=loss, steps=outcome.steps, converged=outcome.converged, message=outcome.message,
                      time_s=elapsed, exposure=[float(x) for x in exposure_values] or None,
                      condition_number=condition, identifiable=degeneracy is None or condition <

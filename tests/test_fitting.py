@@ -21,6 +21,12 @@ BOX = {
 }
 
 
+# For the cheaper tests: 8×6 pixels, 8 samples.
+TINY = copy.deepcopy(BOX)
+TINY["camera"].update(width=8, height=6)
+TINY["render"]["samples"] = 8
+
+
 def scene_of(document=BOX, **changes):
     document = copy.deepcopy(document)
     for key, value in changes.items():
@@ -123,6 +129,19 @@ def test_coloured_beta_fits_one_scale():
     image = np.asarray(sj.render(scene))
     result = fitting.fit(scene_of(beta=[0.008, 0.006, 0.004]), image, ("beta",))
     np.testing.assert_allclose(result.params["beta"], [0.02, 0.015, 0.01], rtol=1e-6)
+
+
+def test_coloured_beta_reports_one_sigma_per_channel():
+    """The value of a coloured β is per channel; so is its 1σ (the scale's σ times each channel's colour)."""
+    truth = np.array([0.02, 0.015, 0.01])
+    image = np.asarray(sj.render(scene_of(TINY, beta=truth.tolist())))
+    noisy = image * (1 + 0.01 * np.random.default_rng(3).standard_normal(image.shape))
+    result = fitting.fit(scene_of(TINY, beta=(truth / 2).tolist()), noisy, ("beta",))
+    value, sigma = np.asarray(result.params["beta"]), np.asarray(result.std["beta"])
+    assert value.shape == sigma.shape == (3,)
+    np.testing.assert_allclose(value / value.mean(), truth / truth.mean(), rtol=1e-9)  # the colour is kept
+    np.testing.assert_allclose(sigma / value, sigma[0] / value[0], rtol=1e-9)  # same relative σ
+    assert 0 < sigma[0] / value[0] < 0.05 and np.all(np.abs(value - truth) < 5 * sigma)
 
 
 def test_bad_inputs():
