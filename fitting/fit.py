@@ -18,6 +18,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import time
+import warnings
 from dataclasses import dataclass, field
 
 import jax
@@ -128,6 +129,7 @@ def fit_views(views: list[View], free=("beta", "g"), *, init: dict | None = None
     start = [float(init[p.name]) if p.name in init else P.scalar_value(p, views[0].scene) for p in parameters]
     P.check_start(parameters, start)
     colours = [P.colours(v.scene, ps) for v, ps in zip(views, per_view)]
+    _warn_differing_views(views, per_view, colours, init)
     n_exposure = {"fixed": 0, "free": 1, "rgb": 3}[exposure]
     dtype = prepared[0][1].dtype
     u0 = jnp.concatenate([jnp.asarray([p.to_unbounded(v) for p, v in zip(parameters, start)], dtype),
@@ -200,6 +202,24 @@ def fit_views(views: list[View], free=("beta", "g"), *, init: dict | None = None
                      time_s=elapsed, exposure=[float(x) for x in exposure_values] or None,
                      condition_number=condition, identifiable=degeneracy is None or condition <
                      DEGENERATE_CONDITION, degeneracy=degeneracy, relative_rmse=rmses)
+
+
+def _warn_differing_views(views, per_view, colours, init):
+    """A joint fit starts from the first view's values and reports in its colours: say so where others differ."""
+    for k in range(1, len(views)):
+        for first, other in zip(per_view[0], per_view[k]):
+            if first.name not in init:
+                v0, vk = P.scalar_value(first, views[0].scene), P.scalar_value(other, views[k].scene)
+                if not np.isclose(v0, vk, rtol=1e-9, atol=0.0):
+                    warnings.warn(f"views[{k}].{other.path}: starts at {vk:g} but views[0].{first.path} at {v0:g}; "
+                                  f"the joint fit starts from views[0]'s (give init to choose)", stacklevel=3)
+            if first.shape_of:
+                c0, ck = np.asarray(colours[0][first.path]), np.asarray(colours[k][other.path])
+                if c0.shape != ck.shape or not np.allclose(c0, ck, rtol=1e-9, atol=0.0):
+                    warnings.warn(f"views[{k}].{other.path}: colour ratios {np.round(ck, 6).tolist()} differ from "
+                                  f"views[0].{first.path}'s {np.round(c0, 6).tolist()}; each view keeps its own "
+                                  "colour in the fit, and the per-channel values reported are views[0]'s",
+                                  stacklevel=3)
 
 
 def _uncertainty(jac, residual, n_used, names, views, free):

@@ -1,9 +1,11 @@
 """Fitting: recovery of known parameters from the project's own renders, degeneracies, solvers, joint fits."""
 
 import copy
+import importlib
 import json
 import subprocess
 import sys
+import warnings
 
 import jax.numpy as jnp
 import numpy as np
@@ -122,6 +124,32 @@ def test_joint_fit_of_two_views_beats_either_alone(target):
                               ("beta", "g"), init=start)
     for name in ("beta", "g"):
         assert joint.std[name] < min(alone_a.std[name], alone_b.std[name])
+
+
+def test_joint_fit_warns_where_views_start_or_colour_differently():
+    """The start comes from views[0] (unless init gives it) and the reported colour is views[0]'s: a view whose
+    value or colour ratios differ gets a one-line warning naming its key path."""
+    grey = scene_of(TINY)
+    image = np.asarray(sj.render(grey))
+    views = [fitting.View(grey, image), fitting.View(scene_of(TINY, beta=0.03), image),
+             fitting.View(scene_of(TINY, beta=[0.02, 0.015, 0.01]), image)]
+    with pytest.warns(UserWarning) as record:
+        fitting.fit_views(views, ("beta",), max_steps=1)
+    messages = [str(w.message) for w in record]
+    assert len(messages) == 2 and not any("\n" in m for m in messages), messages
+    assert messages[0].startswith("views[1].media[0].beta: starts at 0.03 but views[0].media[0].beta at 0.015")
+    assert "starts from views[0]'s" in messages[0]
+    assert messages[1].startswith("views[2].media[0].beta: colour ratios [1.333333, 1.0, 0.666667] differ from "
+                                  "views[0].media[0].beta's [1.0, 1.0, 1.0]")
+    fit_module = importlib.import_module("fitting.fit")
+    per_view = [fitting.params.resolve(v.scene, ("beta",)) for v in views]
+    colours = [fitting.params.colours(v.scene, ps) for v, ps in zip(views, per_view)]
+    with pytest.warns(UserWarning) as record:  # a given start: only the colour is left to say
+        fit_module._warn_differing_views(views, per_view, colours, {"beta": 0.02})
+    assert [str(w.message).split(":")[0] for w in record] == ["views[2].media[0].beta"]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        fit_module._warn_differing_views(views[:1] * 2, per_view[:1] * 2, colours[:1] * 2, {})
 
 
 def test_coloured_beta_fits_one_scale():
