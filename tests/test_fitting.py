@@ -90,6 +90,41 @@ def test_free_exposure_in_a_thin_medium_is_flagged():
     assert result.degeneracy is not None and "exposure" in result.degeneracy
 
 
+@pytest.mark.parametrize("solver, space", [("lm", "log"), ("gauss-newton", "linear"), ("bfgs", "linear")])
+def test_solvers_and_log_space_recover_beta(solver, space):
+    """β alone on the 8×6 box fog, from a start 2× off: within 1e-4 relative of the truth (noise-free)."""
+    image = np.asarray(sj.render(scene_of(TINY)))
+    result = fitting.fit(scene_of(TINY), image, ("beta",), init={"beta": 0.03}, solver=solver, space=space,
+                         max_steps=60)
+    assert result.converged, result.message
+    assert result.params["beta"] == pytest.approx(0.015, rel=1e-4)
+
+
+def test_cli_hosek_target_end_to_end(tmp_path):
+    """scatter-fit on a hosek: target (in process): a tiny fisheye sky scene, exit 0, RESULT.json written."""
+    from fitting import cli
+
+    scene = {"camera": {"kind": "fisheye", "position": [0, 0, 2], "look_at": [0, 0, 10], "up": [0, 1, 0],
+                        "fov_deg": 180, "width": 8, "height": 8},
+             "media": [{"kind": "earth_atmosphere", "ground_albedo": 0.1, "shape": "plane_parallel"}],
+             "lights": [{"kind": "directional", "to_light": [0.0, 0.8, 0.6]}],
+             "render": {"samples": 4, "scattering": "single"}}
+    scene_file = tmp_path / "sky.json"
+    scene_file.write_text(json.dumps(scene))
+    out = tmp_path / "RESULT.json"
+    with pytest.raises(SystemExit) as exit_info:
+        cli.main(["--scene", str(scene_file), "--target", "hosek:turbidity=3,albedo=0.1", "--fit", "beta",
+                  "--max-steps", "2", "--out", str(out), "--quiet"])
+    assert exit_info.value.code == 0
+    document = json.loads(out.read_text())
+    for key in ("params", "std", "correlation", "names", "loss", "steps", "converged", "message", "time_s",
+                "relative_rmse", "version", "scene_sha256", "scenes", "targets", "solver", "exposure_mode"):
+        assert key in document, key
+    assert document["targets"] == ["hosek:turbidity=3,albedo=0.1"] and document["names"] == ["beta"]
+    assert 1 <= document["steps"] <= 2 and np.isfinite(document["loss"])
+    assert document["params"]["beta"] > 0 and document["relative_rmse"][0] > 0
+
+
 def test_lm_and_lbfgsb_agree(target):
     rng = np.random.default_rng(1)
     noisy = target * (1 + 0.01 * rng.standard_normal(target.shape))
