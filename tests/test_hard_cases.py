@@ -270,10 +270,44 @@ def test_rays_tangent_to_spheres(tangent_to):
     check_finite_differences(scene, value, grads)
 
 
-@pytest.mark.skip(reason="point-light spheres and spot cones were not part of the renderer this suite was "
-                         "written against: add rays tangent to them with those lights")
-def test_rays_tangent_to_point_light_spheres_and_spot_cones():
-    pass
+# A point light inside the box fog whose sphere of influence (its range) the ray of pixel (1, 1) grazes: the
+# range is that ray's distance from the light times 1 + δ, so the ray misses the sphere by a relative 1e-6 or
+# 1e-9, touches it, or crosses a chord of length 2·sqrt(2δ)·range. The chord's ends come from
+# sqrt(r² − |closest|²) near 0 and the equiangular spacing divides by the ray's distance from the light: the
+# radiance and its gradients must stay finite and match differences. Only that light shines, so a ray that
+# misses the sphere is black.
+TANGENT_PIXEL = (1, 1)
+
+
+def _point_light_doc(range_m, light=(4.0, 0.0, -3.0)):
+    document = box_doc()
+    document["lights"] = [{"kind": "point", "position": list(light), "intensity": [2e3, 1.8e3, 1.5e3],
+                           "range": float(range_m)}]
+    return document
+
+
+def _tangent_range(light=(4.0, 0.0, -3.0)):
+    """The distance from the light to the ray of TANGENT_PIXEL (the camera's own pixel-centre direction)."""
+    scene = scatter_jax.load_scene(_point_light_doc(1.0, light), dtype=jnp.float64)
+    direction = np.asarray(scene.camera.rays(1)[0], float)[TANGENT_PIXEL + (0,)]
+    direction = direction / np.linalg.norm(direction)
+    offset = np.asarray(light) - np.asarray(scene.camera.position, float)
+    return float(np.linalg.norm(offset - np.dot(offset, direction) * direction))
+
+
+@pytest.mark.parametrize("delta", [-1e-6, -1e-9, 0.0, 1e-9, 1e-6])
+def test_rays_tangent_to_point_light_spheres(delta):
+    range_m = _tangent_range() * (1.0 + delta)
+    assert 5.0 < range_m < 45.0  # the sphere lies inside the box
+    scene, value, image, grads = evaluate(_point_light_doc(range_m))
+    assert image.max() > 0  # rays through the sphere are lit
+    grazing = image[TANGENT_PIXEL]
+    if delta < 0:
+        assert np.all(grazing == 0), grazing
+    elif delta > 1e-7:
+        # A chord of 2·sqrt(2δ)·r ≈ 0.06 m at 1/r² ≈ 4e-3 m⁻²: lit, and far dimmer than a ray through the centre.
+        assert np.all(grazing > 0) and np.all(grazing < 1e-2 * image.max()), grazing
+    check_finite_differences(scene, value, grads)
 
 
 # A level ray (d_z = 0) inside a layer was given an empty interval (the half-space test took it for a
