@@ -1,6 +1,7 @@
 r"""Fitting β, g, ρ (and an exposure) so that renders match target images.
 
-The residual of view k is $r_k = w_k\,(e\cdot I_k(\theta) - T_k)/\mathrm{rms}(T_k)$ (or the difference of logs),
+The residual of view k is $r_k = w_k\,(e\cdot I_k(\theta) - T_k)/\mathrm{rms}(T_k)$ (or the difference of logs;
+`residuals.residuals`),
 with $w_k$ per-pixel weights (0 where masked or where the target is not finite) and $e$ the exposure
 nuisance: `fixed` (1), `free` (one scale) or `rgb` (one per channel). The solver minimises ½Σ‖r_k‖² over
 unbounded coordinates (see `params.py`); Jacobians are forward mode (few parameters, many pixels).
@@ -17,6 +18,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import time
+import warnings
 from dataclasses import dataclass, field
 
 import jax
@@ -27,6 +29,7 @@ import scatter_jax as sj
 from scatter_jax.schema._schema import SceneError
 
 from . import params as P
+from .residuals import SPACES, residuals
 from .solvers import SOLVERS, solve
 
 EXPOSURE_MODES = ("fixed", "free", "rgb")
@@ -112,7 +115,7 @@ def fit_views(views: list[View], free=("beta", "g"), *, init: dict | None = None
         raise SceneError(f"solver: {solver!r} is not one of {', '.join(SOLVERS)}")
     if exposure not in EXPOSURE_MODES:
         raise SceneError(f"exposure: {exposure!r} is not one of {', '.join(EXPOSURE_MODES)}")
-    if space not in ("linear", "log"):
+    if space not in SPACES:
         raise SceneError(f"space: {space!r} is not 'linear' or 'log'")
     if not free:
         raise SceneError("fit: name at least one parameter")
@@ -126,6 +129,7 @@ def fit_views(views: list[View], free=("beta", "g"), *, init: dict | None = None
     start = [float(init[p.name]) if p.name in init else P.scalar_value(p, views[0].scene) for p in parameters]
     P.check_start(parameters, start)
     colours = [P.colours(v.scene, ps) for v, ps in zip(views, per_view)]
+    _warn_differing_views(views, per_view, colours, init)
     n_exposure = {"fixed": 0, "free": 1, "rgb": 3}[exposure]
     dtype = prepared[0][1].dtype
     u0 = jnp.concatenate([jnp.asarray([p.to_unbounded(v) for p, v in zip(parameters, start)], dtype),
@@ -139,12 +143,7 @@ def fit_views(views: list[View], free=("beta", "g"), *, init: dict | None = None
             image = sj.render(P.set_values(scene, ps, values, colour))
             if n_exposure:
                 image = image * jnp.exp(u[n_params:])
-            if space == "log":
-                eps = 1e-6 * scale
-                difference = (jnp.log(image + eps) - jnp.log(target + eps))
-            else:
-                difference = (image - target) / scale
-            pieces.append((weights * difference).reshape(-1))
+            pieces.append(residuals(image, target, weights, scale, space))
         return jnp.concatenate(pieces)
 
     args = (prepared, colours)
@@ -177,11 +176,17 @@ def fit_views(views: list[View], free=("beta", "g"), *, init: dict | None = None
     std, correlation, condition, degeneracy = _uncertainty(jac, residual, n_used, names, views, free)
     elapsed = time.perf_counter() - began
 
-    reported = {}
-    for p, v in zip(parameters, values):
+    # A coloured coefficient is fitted as one scale times its colour: its value and its 1σ are reported per
+    # channel (σ of the scale times each channel's colour), so both have the value's shape and units.
+    reported, reported_std = {}, dict(zip(names, std))
+    for p, v, sigma in zip(parameters, values, std):
         if p.shape_of:
             colour = np.asarray(colours[0][p.path])
-            reported[p.name] = float(v) if np.allclose(colour, 1.0) else [float(x) for x in v * colour]
+            if np.allclose(colour, 1.0):
+                reported[p.name] = float(v)
+            else:
+                reported[p.name] = [float(x) for x in v * colour]
+                reported_std[p.name] = None if sigma is None else [float(x) for x in sigma * colour]
         else:
             reported[p.name] = float(v)
     rmses = []
@@ -192,11 +197,29 @@ def fit_views(views: list[View], free=("beta", "g"), *, init: dict | None = None
         mask = np.asarray(weights) > 0
         rmses.append(float(np.sqrt(np.mean((np.asarray(image)[mask] - np.asarray(target)[mask]) ** 2))
                            / np.sqrt(np.mean(np.asarray(target)[mask] ** 2))))
-    return FitResult(params=reported, std=dict(zip(names, std)), correlation=correlation, names=names,
+    return FitResult(params=reported, std=reported_std, correlation=correlation, names=names,
                      loss=loss, steps=outcome.steps, converged=outcome.converged, message=outcome.message,
                      time_s=elapsed, exposure=[float(x) for x in exposure_values] or None,
                      condition_number=condition, identifiable=degeneracy is None or condition <
                      DEGENERATE_CONDITION, degeneracy=degeneracy, relative_rmse=rmses)
+
+
+def _warn_differing_views(views, per_view, colours, init):
+    """A joint fit starts from the first view's values and reports in its colours: say so where others differ."""
+    for k in range(1, len(views)):
+        for first, other in zip(per_view[0], per_view[k]):
+            if first.name not in init:
+                v0, vk = P.scalar_value(first, views[0].scene), P.scalar_value(other, views[k].scene)
+                if not np.isclose(v0, vk, rtol=1e-9, atol=0.0):
+                    warnings.warn(f"views[{k}].{other.path}: starts at {vk:g} but views[0].{first.path} at {v0:g}; "
+                                  f"the joint fit starts from views[0]'s (give init to choose)", stacklevel=3)
+            if first.shape_of:
+                c0, ck = np.asarray(colours[0][first.path]), np.asarray(colours[k][other.path])
+                if c0.shape != ck.shape or not np.allclose(c0, ck, rtol=1e-9, atol=0.0):
+                    warnings.warn(f"views[{k}].{other.path}: colour ratios {np.round(ck, 6).tolist()} differ from "
+                                  f"views[0].{first.path}'s {np.round(c0, 6).tolist()}; each view keeps its own "
+                                  "colour in the fit, and the per-channel values reported are views[0]'s",
+                                  stacklevel=3)
 
 
 def _uncertainty(jac, residual, n_used, names, views, free):

@@ -1,9 +1,11 @@
 """Fitting: recovery of known parameters from the project's own renders, degeneracies, solvers, joint fits."""
 
 import copy
+import importlib
 import json
 import subprocess
 import sys
+import warnings
 
 import jax.numpy as jnp
 import numpy as np
@@ -19,6 +21,12 @@ BOX = {
     "lights": [{"kind": "directional", "to_light": [0.3, -0.5, 0.8], "irradiance": [1.0, 0.9, 0.8]}],
     "render": {"samples": 32},
 }
+
+
+# For the cheaper tests: 8×6 pixels, 8 samples.
+TINY = copy.deepcopy(BOX)
+TINY["camera"].update(width=8, height=6)
+TINY["render"]["samples"] = 8
 
 
 def scene_of(document=BOX, **changes):
@@ -82,6 +90,41 @@ def test_free_exposure_in_a_thin_medium_is_flagged():
     assert result.degeneracy is not None and "exposure" in result.degeneracy
 
 
+@pytest.mark.parametrize("solver, space", [("lm", "log"), ("gauss-newton", "linear"), ("bfgs", "linear")])
+def test_solvers_and_log_space_recover_beta(solver, space):
+    """β alone on the 8×6 box fog, from a start 2× off: within 1e-4 relative of the truth (noise-free)."""
+    image = np.asarray(sj.render(scene_of(TINY)))
+    result = fitting.fit(scene_of(TINY), image, ("beta",), init={"beta": 0.03}, solver=solver, space=space,
+                         max_steps=60)
+    assert result.converged, result.message
+    assert result.params["beta"] == pytest.approx(0.015, rel=1e-4)
+
+
+def test_cli_hosek_target_end_to_end(tmp_path):
+    """scatter-fit on a hosek: target (in process): a tiny fisheye sky scene, exit 0, RESULT.json written."""
+    from fitting import cli
+
+    scene = {"camera": {"kind": "fisheye", "position": [0, 0, 2], "look_at": [0, 0, 10], "up": [0, 1, 0],
+                        "fov_deg": 180, "width": 8, "height": 8},
+             "media": [{"kind": "earth_atmosphere", "ground_albedo": 0.1, "shape": "plane_parallel"}],
+             "lights": [{"kind": "directional", "to_light": [0.0, 0.8, 0.6]}],
+             "render": {"samples": 4, "scattering": "single"}}
+    scene_file = tmp_path / "sky.json"
+    scene_file.write_text(json.dumps(scene))
+    out = tmp_path / "RESULT.json"
+    with pytest.raises(SystemExit) as exit_info:
+        cli.main(["--scene", str(scene_file), "--target", "hosek:turbidity=3,albedo=0.1", "--fit", "beta",
+                  "--max-steps", "2", "--out", str(out), "--quiet"])
+    assert exit_info.value.code == 0
+    document = json.loads(out.read_text())
+    for key in ("params", "std", "correlation", "names", "loss", "steps", "converged", "message", "time_s",
+                "relative_rmse", "version", "scene_sha256", "scenes", "targets", "solver", "exposure_mode"):
+        assert key in document, key
+    assert document["targets"] == ["hosek:turbidity=3,albedo=0.1"] and document["names"] == ["beta"]
+    assert 1 <= document["steps"] <= 2 and np.isfinite(document["loss"])
+    assert document["params"]["beta"] > 0 and document["relative_rmse"][0] > 0
+
+
 def test_lm_and_lbfgsb_agree(target):
     rng = np.random.default_rng(1)
     noisy = target * (1 + 0.01 * rng.standard_normal(target.shape))
@@ -118,11 +161,50 @@ def test_joint_fit_of_two_views_beats_either_alone(target):
         assert joint.std[name] < min(alone_a.std[name], alone_b.std[name])
 
 
+def test_joint_fit_warns_where_views_start_or_colour_differently():
+    """The start comes from views[0] (unless init gives it) and the reported colour is views[0]'s: a view whose
+    value or colour ratios differ gets a one-line warning naming its key path."""
+    grey = scene_of(TINY)
+    image = np.asarray(sj.render(grey))
+    views = [fitting.View(grey, image), fitting.View(scene_of(TINY, beta=0.03), image),
+             fitting.View(scene_of(TINY, beta=[0.02, 0.015, 0.01]), image)]
+    with pytest.warns(UserWarning) as record:
+        fitting.fit_views(views, ("beta",), max_steps=1)
+    messages = [str(w.message) for w in record]
+    assert len(messages) == 2 and not any("\n" in m for m in messages), messages
+    assert messages[0].startswith("views[1].media[0].beta: starts at 0.03 but views[0].media[0].beta at 0.015")
+    assert "starts from views[0]'s" in messages[0]
+    assert messages[1].startswith("views[2].media[0].beta: colour ratios [1.333333, 1.0, 0.666667] differ from "
+                                  "views[0].media[0].beta's [1.0, 1.0, 1.0]")
+    fit_module = importlib.import_module("fitting.fit")
+    per_view = [fitting.params.resolve(v.scene, ("beta",)) for v in views]
+    colours = [fitting.params.colours(v.scene, ps) for v, ps in zip(views, per_view)]
+    with pytest.warns(UserWarning) as record:  # a given start: only the colour is left to say
+        fit_module._warn_differing_views(views, per_view, colours, {"beta": 0.02})
+    assert [str(w.message).split(":")[0] for w in record] == ["views[2].media[0].beta"]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        fit_module._warn_differing_views(views[:1] * 2, per_view[:1] * 2, colours[:1] * 2, {})
+
+
 def test_coloured_beta_fits_one_scale():
     scene = scene_of(beta=[0.02, 0.015, 0.01])
     image = np.asarray(sj.render(scene))
     result = fitting.fit(scene_of(beta=[0.008, 0.006, 0.004]), image, ("beta",))
     np.testing.assert_allclose(result.params["beta"], [0.02, 0.015, 0.01], rtol=1e-6)
+
+
+def test_coloured_beta_reports_one_sigma_per_channel():
+    """The value of a coloured β is per channel; so is its 1σ (the scale's σ times each channel's colour)."""
+    truth = np.array([0.02, 0.015, 0.01])
+    image = np.asarray(sj.render(scene_of(TINY, beta=truth.tolist())))
+    noisy = image * (1 + 0.01 * np.random.default_rng(3).standard_normal(image.shape))
+    result = fitting.fit(scene_of(TINY, beta=(truth / 2).tolist()), noisy, ("beta",))
+    value, sigma = np.asarray(result.params["beta"]), np.asarray(result.std["beta"])
+    assert value.shape == sigma.shape == (3,)
+    np.testing.assert_allclose(value / value.mean(), truth / truth.mean(), rtol=1e-9)  # the colour is kept
+    np.testing.assert_allclose(sigma / value, sigma[0] / value[0], rtol=1e-9)  # same relative σ
+    assert 0 < sigma[0] / value[0] < 0.05 and np.all(np.abs(value - truth) < 5 * sigma)
 
 
 def test_bad_inputs():
