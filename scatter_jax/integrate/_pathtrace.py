@@ -74,7 +74,7 @@ from scatter_jax.integrate._march import MAX_RAY_LENGTH_M, light_transmittance
 from scatter_jax.media import _transmittance as tr
 from scatter_jax.media._grid_fog import GridFog, attach_lights
 from scatter_jax.media._media import BoxFog, EarthAtmosphere, HeightFog
-from scatter_jax.media._phase import CornetteShanksPhase, HenyeyGreensteinPhase, IsotropicPhase, RayleighPhase
+from scatter_jax.media._phase import HenyeyGreensteinPhase, RayleighPhase
 
 MAX_BOUNCES_CAP = 256  # real collisions per path when max_bounces is None
 MAX_STEPS = 16384  # tentative (real + null) collisions per path
@@ -118,20 +118,6 @@ def sample_rayleigh_cos(u):
     return jnp.clip(a - 1.0 / a, -1.0, 1.0)
 
 
-def _proposal(phase):
-    """(kind, g) of the distribution a phase's directions are sampled from: "hg", "rayleigh" or "uniform"."""
-    if isinstance(phase, (HenyeyGreensteinPhase, CornetteShanksPhase)):
-        return "hg", phase.g
-    if isinstance(phase, RayleighPhase):
-        return "rayleigh", None
-    return "uniform", None  # isotropic, and unbiased (if noisy) for any other phase
-
-
-def _exact_proposal(phase):
-    """Whether a phase is sampled exactly (pdf = phase), so that its f/pdf is 1."""
-    return isinstance(phase, (HenyeyGreensteinPhase, RayleighPhase, IsotropicPhase))
-
-
 def _proposal_sample(kind, g, u):
     if kind == "hg":
         return sample_hg_cos(g, u)
@@ -150,7 +136,7 @@ def _proposal_pdf(kind, g, mu):
 
 def sample_phase_cos(phase, u):
     """(cos θ, weight p(cos θ)/pdf(cos θ)) for one phase function: its importance sample from u ∈ [0, 1)."""
-    kind, g = _proposal(phase)
+    kind, g = phase.proposal()
     mu = _proposal_sample(kind, g, u)
     return mu, phase(mu) / _proposal_pdf(kind, g, mu)
 
@@ -324,7 +310,7 @@ def _trace_lanes(media, lights, origins, directions, near, far, valid, spp, max_
     dtype = origins.dtype
     channels = media[0].components()[0][0].shape[0]
     phases = _scattering_phases(media)
-    proposals = [_proposal(phase) for phase in phases]
+    proposals = [phase.proposal() for phase in phases]
     bounce_limit, unbounded = max_bounces  # traced: (int32 limit, bool "None was asked for")
     lanes = -(-spp // paths_per_lane)
     lanes = rays_per_pixel * -(-lanes // rays_per_pixel)
@@ -371,7 +357,7 @@ def _trace_lanes(media, lights, origins, directions, near, far, valid, spp, max_
         choice = jnp.stack([jnp.sum(w_real * sigma_s) for sigma_s in scattering])
         choice = _safe_divide(choice, jnp.sum(choice))
         picked = jnp.sum(jnp.cumsum(choice)[:-1] <= u[2] * jnp.sum(choice)) if len(choice) > 1 else 0
-        if len(phases) == 1 and _exact_proposal(phases[0]):
+        if len(phases) == 1 and phases[0].exact_proposal:
             # One component sampled exactly: f/pdf = σ_s.
             cos_theta = _proposal_sample(*proposals[0], u[3])
             w_scatter = w_real * scattering[0]

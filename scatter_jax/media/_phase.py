@@ -13,6 +13,7 @@ Every phase function is normalised: $\int_{4\pi} p(\cos\theta)\,d\omega = 1$, un
 from __future__ import annotations
 
 import math
+from typing import ClassVar
 
 import equinox as eqx
 import jax.numpy as jnp
@@ -33,7 +34,15 @@ class Phase(eqx.Module):
     ≈ 1e-6) is a 10–30% error that depends on the CPU's rounding. `between` forms both from the vectors
     without cancellation: for unit vectors $1 - \\mathbf d\\cdot\\mathbf l = |\\mathbf d - \\mathbf l|^2/2$ and
     $1 + \\mathbf d\\cdot\\mathbf l = |\\mathbf d + \\mathbf l|^2/2$ (relative error ~1e-7 at any angle).
+
+    What the integrators ask a phase instead of its type: `g_range` (the valid g of a phase with one, else
+    None), `peaked` (a peak set by g that a coarse sphere of directions does not resolve), `exact_proposal`
+    (`proposal()` samples it exactly: pdf = p), `proposal()` and `mean_cosine()`.
     """
+
+    g_range: ClassVar[tuple[float, float] | None] = None
+    peaked: ClassVar[bool] = False
+    exact_proposal: ClassVar[bool] = False
 
     def __call__(self, cos_theta: Float[Array, "..."]) -> Float[Array, "..."]:
         """p(cos θ) in sr⁻¹, for a cosine already formed (a sampled one, a quadrature node)."""
@@ -51,19 +60,41 @@ class Phase(eqx.Module):
         """p from cos θ, 1 − cos θ and 1 + cos θ (each formed as accurately as the caller can)."""
         raise NotImplementedError
 
+    def proposal(self):
+        """(kind, g) of the distribution the path tracer samples directions from: "hg" (Henyey–Greenstein of
+        that g), "rayleigh" or "uniform" (this default: unbiased, if noisy, for any phase)."""
+        return "uniform", None
+
+    def mean_cosine(self):
+        """The mean cosine g₁ = ∫ p cosθ dω (the first Legendre moment; dimensionless)."""
+        raise TypeError(f"no mean cosine for the phase {type(self).__name__}")
+
 
 class IsotropicPhase(Phase):
     """$p = 1/(4\\pi)$."""
 
+    exact_proposal: ClassVar[bool] = True
+
     def of_angle(self, cos_theta, one_minus_cos, one_plus_cos):
         return jnp.full_like(cos_theta, _INV_4PI)
+
+    def mean_cosine(self):
+        return 0.0
 
 
 class RayleighPhase(Phase):
     """The paper's Eq. (2): $p = \\frac{3}{16\\pi}(1 + \\cos^2\\theta)$ (no parameter)."""
 
+    exact_proposal: ClassVar[bool] = True
+
     def of_angle(self, cos_theta, one_minus_cos, one_plus_cos):
         return (3.0 / (16.0 * math.pi)) * (1.0 + cos_theta * cos_theta)
+
+    def proposal(self):
+        return "rayleigh", None
+
+    def mean_cosine(self):
+        return 0.0
 
 
 def _hg_denominator(g, one_minus_cos, one_plus_cos):
@@ -82,11 +113,20 @@ class HenyeyGreensteinPhase(Phase):
     """
 
     g: Float[Array, ""]
+    g_range: ClassVar[tuple[float, float]] = HG_G_RANGE
+    peaked: ClassVar[bool] = True
+    exact_proposal: ClassVar[bool] = True
 
     def of_angle(self, cos_theta, one_minus_cos, one_plus_cos):
         g = self.g
         denom = _hg_denominator(g, one_minus_cos, one_plus_cos)
         return _INV_4PI * (1.0 - g) * (1.0 + g) / (denom * jnp.sqrt(denom))
+
+    def proposal(self):
+        return "hg", self.g
+
+    def mean_cosine(self):
+        return self.g
 
 
 class CornetteShanksPhase(Phase):
@@ -96,9 +136,20 @@ class CornetteShanksPhase(Phase):
     """
 
     g: Float[Array, ""]
+    g_range: ClassVar[tuple[float, float]] = CORNETTE_SHANKS_G_RANGE
+    peaked: ClassVar[bool] = True
 
     def of_angle(self, cos_theta, one_minus_cos, one_plus_cos):
         g = self.g
         denom = _hg_denominator(g, one_minus_cos, one_plus_cos)
         norm = 3.0 * (1.0 - g) * (1.0 + g) / (8.0 * math.pi * (2.0 + g * g))
         return norm * (1.0 + cos_theta * cos_theta) / (denom * jnp.sqrt(denom))
+
+    def proposal(self):
+        """Henyey–Greenstein of the same g (the weight p_CS/p_HG is at most 1.5)."""
+        return "hg", self.g
+
+    def mean_cosine(self):
+        """3g(4 + g²)/(5(2 + g²))."""
+        g = self.g
+        return 3.0 * g * (4.0 + g * g) / (5.0 * (2.0 + g * g))

@@ -67,7 +67,6 @@ from scatter_jax.integrate._march import (
     segment_mean_transmittance,
 )
 from scatter_jax.media._media import BoxFog, EarthAtmosphere, HeightFog
-from scatter_jax.media._phase import CornetteShanksPhase, HenyeyGreensteinPhase, IsotropicPhase, RayleighPhase
 from scatter_jax.multiple._source import MultipleSource, medium_orders
 
 LUT_ALTITUDES = 32  # altitude rows of each layered medium's table (Hillaire: 32)
@@ -130,7 +129,7 @@ def _isotropic_first(phase) -> bool:
     if FIRST_SCATTERING == "isotropic":
         return True
     if FIRST_SCATTERING == "smooth":
-        return isinstance(phase, (HenyeyGreensteinPhase, CornetteShanksPhase))
+        return phase.peaked
     return False
 
 
@@ -361,15 +360,8 @@ def build_altitude_lut(media, directions: int, dtype, series: bool = True) -> Al
 
 def mean_cosine(phase) -> Array | float:
     """The phase function's mean cosine g₁ = ∫ p cosθ dω (its first Legendre moment; 0 for isotropic and
-    Rayleigh, g for Henyey–Greenstein, 3g(4 + g²)/(5(2 + g²)) for Cornette–Shanks)."""
-    if isinstance(phase, HenyeyGreensteinPhase):
-        return phase.g
-    if isinstance(phase, CornetteShanksPhase):
-        g = phase.g
-        return 3.0 * g * (4.0 + g * g) / (5.0 * (2.0 + g * g))
-    if isinstance(phase, (IsotropicPhase, RayleighPhase)):
-        return 0.0
-    raise TypeError(f"no mean cosine for the phase {type(phase).__name__}")
+    Rayleigh, g for Henyey–Greenstein, 3g(4 + g²)/(5(2 + g²)) for Cornette–Shanks: `Phase.mean_cosine`)."""
+    return phase.mean_cosine()
 
 
 def in_scattered(betas, cosines, densities, psi, first_moment, direction):

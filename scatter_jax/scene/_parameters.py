@@ -25,7 +25,6 @@ import numpy as np
 
 from scatter_jax.media._grid_fog import GridFog
 from scatter_jax.media._media import BoxFog, EarthAtmosphere, HeightFog
-from scatter_jax.media._phase import CORNETTE_SHANKS_G_RANGE, HG_G_RANGE, CornetteShanksPhase, HenyeyGreensteinPhase
 from scatter_jax.schema._schema import SceneError, split_key_path
 
 _FOG_FIELDS = {"beta": "beta", "absorption": "absorption", "rho": "rho", "phase.g": "phase.g"}
@@ -103,10 +102,8 @@ def resolve(scene, names) -> list[Parameter]:
         get = _field_getter(index, field)
         if field.endswith("phase.g"):
             phase = _field_getter(index, field.rsplit(".", 1)[0])(scene)
-            if isinstance(phase, HenyeyGreensteinPhase):
-                lo, hi = HG_G_RANGE
-            elif isinstance(phase, CornetteShanksPhase):
-                lo, hi = CORNETTE_SHANKS_G_RANGE
+            if phase.g_range is not None:
+                lo, hi = phase.g_range
             else:
                 raise SceneError(f"{name}: the phase of {path.rsplit('.', 2)[0]} has no g "
                                  "(use hg or cornette_shanks)")
