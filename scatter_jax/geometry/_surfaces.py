@@ -24,9 +24,11 @@ from scatter_jax.geometry._intersect import safe_reciprocal, stable_quadratic_ro
 
 
 class Surface(eqx.Module):
-    """Interface: `albedo` (c,), `hit(origin, direction)`, `bounds()` (finite ones only), `casts_shadows`."""
+    """Interface: `albedo` (c,), `hit(origin, direction)`, `bounds()` (finite ones only), `casts_shadows`,
+    `is_ground_plane` (the level plane z = `height_m` (m), which splits space into above and below)."""
 
     casts_shadows: ClassVar[bool] = True
+    is_ground_plane: ClassVar[bool] = False
 
     def hit(self, origin, direction):
         raise NotImplementedError
@@ -47,6 +49,7 @@ class Ground(Surface):
     height_m: Float[Array, ""]
     albedo: Float[Array, " c"]
     casts_shadows: ClassVar[bool] = False
+    is_ground_plane: ClassVar[bool] = True
 
     def hit(self, origin, direction):
         gap = origin[2] - self.height_m

@@ -210,7 +210,7 @@ def march_ray(media, lights, origin, direction, t_near, t_far, jitter, samples, 
                                   transmittance_to_light)
         background = background + jnp.where(hits_surface, lit, 0.0)
     for medium in media:
-        if hasattr(medium, "ground_albedo"):
+        if medium.has_ground:
             point = origin + jnp.where(hits_ground, t_ground, 0.0) * direction
             normal = medium.ground_normal(point)
             # Lit like the surfaces (and shadowed by the boxes and heightfields, where there are any).

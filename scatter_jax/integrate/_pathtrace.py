@@ -71,15 +71,13 @@ import jax.numpy as jnp
 
 from scatter_jax.geometry._surfaces import first_hit, occluded
 from scatter_jax.integrate._march import MAX_RAY_LENGTH_M, light_transmittance
-from scatter_jax.media import _transmittance as tr
-from scatter_jax.media._grid_fog import GridFog, attach_lights
-from scatter_jax.media._media import BoxFog, EarthAtmosphere, HeightFog
+from scatter_jax.media._grid_fog import attach_lights
+from scatter_jax.media._media import MAJORANT_PIECES as MAJORANT_PIECES  # re-exported by integrate
 from scatter_jax.media._phase import HenyeyGreensteinPhase, RayleighPhase
 
 MAX_BOUNCES_CAP = 256  # real collisions per path when max_bounces is None
 MAX_STEPS = 16384  # tentative (real + null) collisions per path
 RUSSIAN_ROULETTE_START = 3  # real collisions before Russian roulette starts
-MAJORANT_PIECES = 16  # majorant pieces along a ray, per heterogeneous medium
 DEFAULT_CHUNK_LANES = 8192
 DEFAULT_PATHS_PER_LANE = 64
 
@@ -158,63 +156,6 @@ def rotate_to(direction, cos_theta, u_phi):
 # ----------------------------------------------------------------------------------------------------------
 # Majorants
 
-def _max_extinction(beta, absorption):
-    return jnp.max(beta + absorption)
-
-
-def _lower_end_warp(low_first, fractions):
-    """Fractions crowded quadratically toward the lower (denser) end of an interval (as march.py)."""
-    return jnp.where(low_first, fractions ** 2, 1.0 - (1.0 - fractions) ** 2)
-
-
-def _medium_majorant(medium, origin, direction, t0, t1):
-    """(starts, ends, values): a piecewise-constant bound on max_λ σ_t of one medium over [t0, t1]."""
-    if isinstance(medium, BoxFog):
-        (beta, absorption, _), = medium.components()
-        value = _max_extinction(beta, absorption) * medium.rho
-        return t0[None], t1[None], value[None]
-    if isinstance(medium, GridFog):
-        # One constant over the box: the grid's largest node value bounds its trilinear profile.
-        (beta, absorption, _), = medium.components()
-        value = _max_extinction(beta, absorption) * medium.max_density()
-        return t0[None], t1[None], value[None]
-    fractions = jnp.linspace(0.0, 1.0, MAJORANT_PIECES + 1, dtype=origin.dtype)
-    if isinstance(medium, HeightFog):
-        # The profile falls with z, and z is linear along the ray: a piece's maximum is at its lower end.
-        low_first = direction[2] >= 0
-        s = t0 + (t1 - t0) * _lower_end_warp(low_first, fractions)
-        z = origin[2] + s * direction[2]
-        z_low = jnp.minimum(z[:-1], z[1:])
-        value = _max_extinction(medium.beta, medium.absorption) * medium.rho * medium._profile(z_low)
-        return s[:-1], s[1:], value
-    if isinstance(medium, EarthAtmosphere):
-        altitude = jax.vmap(medium.altitude)
-        h0 = medium.altitude(origin + t0 * direction)
-        h1 = medium.altitude(origin + t1 * direction)
-        s = t0 + (t1 - t0) * _lower_end_warp(h0 <= h1, fractions)
-        h_ends = altitude(origin[None, :] + s[:, None] * direction[None, :])
-        h_low = jnp.minimum(h_ends[:-1], h_ends[1:])
-        h_high = jnp.maximum(h_ends[:-1], h_ends[1:])
-        if not medium.plane_parallel:
-            # |x − c| is convex along a line: inside a piece its minimum is at the clipped closest approach.
-            centre = jnp.array([0.0, 0.0, -1.0], origin.dtype) * medium.planet_radius_m
-            t_closest = jnp.clip(-jnp.dot(origin - centre, direction), s[:-1], s[1:])
-            h_low = jnp.minimum(h_low, altitude(origin[None, :] + t_closest[:, None] * direction[None, :]))
-        h_low = jnp.maximum(h_low, 0.0)
-        components = medium.components()
-        value = (_max_extinction(*components[0][:2]) * jnp.exp(-h_low / medium.rayleigh_scale_height_m)
-                 + _max_extinction(*components[1][:2]) * medium.mie_rho
-                 * jnp.exp(-h_low / medium.mie_scale_height_m))
-        if medium.ozone_absorption is not None:
-            peak = jnp.clip(medium.ozone_centre_m, h_low, jnp.maximum(h_high, h_low))
-            value = value + (_max_extinction(*components[2][:2])
-                             * tr.tent_density(peak, medium.ozone_centre_m, medium.ozone_width_m))
-        top = medium.top_altitude_m
-        value = jnp.where(h_low <= top, value, 0.0)
-        return s[:-1], s[1:], value
-    raise NotImplementedError(f"pathtrace: no majorant for {type(medium).__name__}")
-
-
 def _majorant(media, origin, direction, t_start, t_end):
     """A piecewise-constant majorant of max_λ σ_t along the ray over [t_start, t_end] (pieces may be empty)."""
     pieces = []
@@ -222,7 +163,7 @@ def _majorant(media, origin, direction, t_start, t_end):
         a, b = medium.view_interval(origin, direction)
         a = jnp.minimum(jnp.maximum(a, t_start), t_end)
         b = jnp.minimum(jnp.maximum(b, a), t_end)
-        pieces.append(_medium_majorant(medium, origin, direction, a, b))
+        pieces.append(medium.majorant(origin, direction, a, b))
     if len(pieces) == 1:
         return pieces[0]
     starts = jnp.concatenate([p[0] for p in pieces])

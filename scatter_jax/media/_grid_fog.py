@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from typing import ClassVar, Mapping
 
 import equinox as eqx
 import jax
@@ -40,7 +41,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 from scatter_jax.geometry._intersect import ray_box, safe_reciprocal
-from scatter_jax.media._media import Medium
+from scatter_jax.media._media import FOG_FIT_FIELDS, Medium, max_extinction
 from scatter_jax.media._phase import Phase
 
 # Two-point Gauss–Legendre nodes on [−1, 1] (weights 1, 1): exact for polynomials of degree ≤ 3.
@@ -125,6 +126,9 @@ class GridFog(Medium):
     light_columns: str = eqx.field(static=True, default="exact")
     light_directions: tuple = ()
     column_tables: tuple | None = None
+    is_bounded: ClassVar[bool] = True
+    is_heterogeneous: ClassVar[bool] = True
+    fit_fields: ClassVar[Mapping[str, str]] = FOG_FIT_FIELDS
 
     def components(self):
         return ((self.beta, self.absorption, self.phase),)
@@ -233,6 +237,12 @@ class GridFog(Medium):
 
     def view_interval(self, origin, direction):
         return ray_box(origin, direction, self.box_min, self.box_max)
+
+    def majorant(self, origin, direction, t0, t1):
+        # One constant over the box: the grid's largest node value bounds its trilinear profile.
+        (beta, absorption, _), = self.components()
+        value = max_extinction(beta, absorption) * self.max_density()
+        return t0[None], t1[None], value[None]
 
 
 def attach_lights(media, lights):

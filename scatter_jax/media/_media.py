@@ -13,9 +13,10 @@ ground stops the ray (`ground_distance`, `blocks_light`). All distances in metre
 
 from __future__ import annotations
 
-from typing import ClassVar
+from typing import ClassVar, Mapping
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
@@ -25,14 +26,47 @@ from scatter_jax.media._phase import Phase, RayleighPhase
 
 # A column along a path that never leaves an unbounded medium (see `transmittance.slant_column`).
 UNBOUNDED_COLUMN = 1e30
+MAJORANT_PIECES = 16  # the path tracer's majorant pieces along a ray, per heterogeneous medium
+
+# The numbers a fit may address in a medium: scene-path name → attribute path (see `scene.parameters`).
+FOG_FIT_FIELDS = {"beta": "beta", "absorption": "absorption", "rho": "rho", "phase.g": "phase.g"}
+MIE_FIT_FIELDS = {"mie.beta": "mie_beta", "mie.absorption": "mie_absorption", "mie.rho": "mie_rho",
+                  "mie.phase.g": "mie_phase.g"}
+
+
+def max_extinction(beta, absorption):
+    """max over channels of β + a (m⁻¹ per unit density)."""
+    return jnp.max(beta + absorption)
+
+
+def _lower_end_warp(low_first, fractions):
+    """Fractions crowded quadratically toward the lower (denser) end of an interval (as march.py)."""
+    return jnp.where(low_first, fractions ** 2, 1.0 - (1.0 - fractions) ** 2)
 
 
 class Medium(eqx.Module):
-    """Interface shared by the media (see the module docstring)."""
+    """Interface shared by the media (see the module docstring).
+
+    What the integrators ask a medium instead of its type (static class constants, overridden by the media):
+    `is_bounded` (fog in an axis-aligned box `box_min`, `box_max` (m) of density ratio `rho`: the voxel
+    methods' media), `is_heterogeneous` (its density varies inside that box: `profile`, a grid `density`),
+    `is_layered` (horizontally homogeneous: the altitude table's media), `has_ground` (a ground that ends
+    rays and reflects light: `ground_albedo` (c,), `ground_normal`; its altitude and zenith frame the
+    altitude table), `positional_regions` (a point or spot light's multiple scattering in it is computed on
+    a box around the light's reach), `confined` (a stand-in that sees an unbounded medium over a box, as
+    multiple scattering's `FogRegion`; no scene medium) and `fit_fields` (what a fit may address in it).
+    """
 
     # "uniform": view samples evenly spaced; "dense_low": crowded toward the lower end of the interval,
     # where an exponential profile is densest (a static choice, part of the compiled structure).
     sample_spacing: ClassVar[str] = "uniform"
+    is_bounded: ClassVar[bool] = False
+    is_heterogeneous: ClassVar[bool] = False
+    is_layered: ClassVar[bool] = False
+    has_ground: ClassVar[bool] = False
+    positional_regions: ClassVar[bool] = False
+    confined: ClassVar[bool] = False
+    fit_fields: ClassVar[Mapping[str, str]] = {}
 
     def components(self) -> tuple[tuple[Array, Array, Phase | None], ...]:
         """((β_c, a_c, phase_c), ...): per-channel coefficients (m⁻¹) and phase of each component."""
@@ -69,6 +103,11 @@ class Medium(eqx.Module):
         """Precompute what a render needs (tables) from the traced parameters; identity by default."""
         return self
 
+    def majorant(self, origin, direction, t0, t1):
+        """(starts, ends, values): a piecewise-constant bound (m⁻¹) on max_λ σ_t over [t0, t1] (m) of the ray
+        (the path tracer's delta tracking)."""
+        raise NotImplementedError(f"pathtrace: no majorant for {type(self).__name__}")
+
 
 class BoxFog(Medium):
     """Homogeneous fog in an axis-aligned box: σ_s = β·ρ, σ_a = absorption·ρ inside, nothing outside."""
@@ -79,6 +118,8 @@ class BoxFog(Medium):
     absorption: Float[Array, " c"]
     rho: Float[Array, ""]
     phase: Phase
+    is_bounded: ClassVar[bool] = True
+    fit_fields: ClassVar[Mapping[str, str]] = FOG_FIT_FIELDS
 
     def components(self):
         return ((self.beta, self.absorption, self.phase),)
@@ -97,6 +138,11 @@ class BoxFog(Medium):
 
     def view_interval(self, origin, direction):
         return ray_box(origin, direction, self.box_min, self.box_max)
+
+    def majorant(self, origin, direction, t0, t1):
+        (beta, absorption, _), = self.components()
+        value = max_extinction(beta, absorption) * self.rho
+        return t0[None], t1[None], value[None]
 
 
 def _below_height(origin, direction, top_m):
@@ -125,6 +171,9 @@ class HeightFog(Medium):
     top_m: Float[Array, ""]
     phase: Phase
     sample_spacing: ClassVar[str] = "dense_low"
+    is_layered: ClassVar[bool] = True
+    positional_regions: ClassVar[bool] = True
+    fit_fields: ClassVar[Mapping[str, str]] = FOG_FIT_FIELDS
 
     def components(self):
         return ((self.beta, self.absorption, self.phase),)
@@ -164,6 +213,16 @@ class HeightFog(Medium):
     def view_interval(self, origin, direction):
         return _below_height(origin, direction, self.top_m)
 
+    def majorant(self, origin, direction, t0, t1):
+        fractions = jnp.linspace(0.0, 1.0, MAJORANT_PIECES + 1, dtype=origin.dtype)
+        # The profile falls with z, and z is linear along the ray: a piece's maximum is at its lower end.
+        low_first = direction[2] >= 0
+        s = t0 + (t1 - t0) * _lower_end_warp(low_first, fractions)
+        z = origin[2] + s * direction[2]
+        z_low = jnp.minimum(z[:-1], z[1:])
+        value = max_extinction(self.beta, self.absorption) * self.rho * self._profile(z_low)
+        return s[:-1], s[1:], value
+
 
 class EarthAtmosphere(Medium):
     """Rayleigh, Mie and ozone over a spherical planet (or its plane-parallel approximation).
@@ -189,6 +248,9 @@ class EarthAtmosphere(Medium):
     plane_parallel: bool = eqx.field(static=True)
     lut: tr.ColumnDensityLUT | None = None
     sample_spacing: ClassVar[str] = "dense_low"
+    is_layered: ClassVar[bool] = True
+    has_ground: ClassVar[bool] = True
+    fit_fields: ClassVar[Mapping[str, str]] = MIE_FIT_FIELDS
 
     @property
     def top_altitude_m(self):
@@ -289,3 +351,30 @@ class EarthAtmosphere(Medium):
         lut = tr.build_column_lut(self.planet_radius_m, self.top_radius_m, self._profiles,
                                   self.rayleigh_beta.dtype)
         return eqx.tree_at(lambda m: m.lut, self, lut, is_leaf=lambda x: x is None)
+
+    def majorant(self, origin, direction, t0, t1):
+        fractions = jnp.linspace(0.0, 1.0, MAJORANT_PIECES + 1, dtype=origin.dtype)
+        altitude = jax.vmap(self.altitude)
+        h0 = self.altitude(origin + t0 * direction)
+        h1 = self.altitude(origin + t1 * direction)
+        s = t0 + (t1 - t0) * _lower_end_warp(h0 <= h1, fractions)
+        h_ends = altitude(origin[None, :] + s[:, None] * direction[None, :])
+        h_low = jnp.minimum(h_ends[:-1], h_ends[1:])
+        h_high = jnp.maximum(h_ends[:-1], h_ends[1:])
+        if not self.plane_parallel:
+            # |x − c| is convex along a line: inside a piece its minimum is at the clipped closest approach.
+            centre = jnp.array([0.0, 0.0, -1.0], origin.dtype) * self.planet_radius_m
+            t_closest = jnp.clip(-jnp.dot(origin - centre, direction), s[:-1], s[1:])
+            h_low = jnp.minimum(h_low, altitude(origin[None, :] + t_closest[:, None] * direction[None, :]))
+        h_low = jnp.maximum(h_low, 0.0)
+        components = self.components()
+        value = (max_extinction(*components[0][:2]) * jnp.exp(-h_low / self.rayleigh_scale_height_m)
+                 + max_extinction(*components[1][:2]) * self.mie_rho
+                 * jnp.exp(-h_low / self.mie_scale_height_m))
+        if self.ozone_absorption is not None:
+            peak = jnp.clip(self.ozone_centre_m, h_low, jnp.maximum(h_high, h_low))
+            value = value + (max_extinction(*components[2][:2])
+                             * tr.tent_density(peak, self.ozone_centre_m, self.ozone_width_m))
+        top = self.top_altitude_m
+        value = jnp.where(h_low <= top, value, 0.0)
+        return s[:-1], s[1:], value

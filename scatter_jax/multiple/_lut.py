@@ -66,7 +66,7 @@ from scatter_jax.integrate._march import (
     segment_boundaries,
     segment_mean_transmittance,
 )
-from scatter_jax.media._media import BoxFog, EarthAtmosphere, HeightFog
+from scatter_jax.media._media import EarthAtmosphere
 from scatter_jax.multiple._source import MultipleSource, medium_orders
 
 LUT_ALTITUDES = 32  # altitude rows of each layered medium's table (Hillaire: 32)
@@ -102,13 +102,13 @@ def fibonacci_sphere(n: int) -> np.ndarray:
 
 
 def is_bounded_fog(medium) -> bool:
-    """Box-shaped fog (`BoxFog`, and another module's `GridFog`): the voxel table's media."""
-    return isinstance(medium, BoxFog) or (hasattr(medium, "box_min") and hasattr(medium, "box_max"))
+    """Box-shaped fog (box and grid fog: `Medium.is_bounded`): the voxel table's media."""
+    return medium.is_bounded
 
 
 def is_layered(medium) -> bool:
-    """Horizontally homogeneous media: the altitude table's."""
-    return isinstance(medium, (EarthAtmosphere, HeightFog))
+    """Horizontally homogeneous media (`Medium.is_layered`): the altitude table's."""
+    return medium.is_layered
 
 
 def _coefficients(media, densities):
@@ -178,7 +178,7 @@ def _march_direction(media, shadowing, lights, position, direction, steps, t_lim
     hits_ground = jnp.isfinite(t_ground) & (t_ground <= t_limit)
     point = position + jnp.where(hits_ground, t_ground, 0.0) * direction
     for medium in media:
-        if hasattr(medium, "ground_albedo"):
+        if medium.has_ground:
             normal = medium.ground_normal(point)
             irradiance = 0.0
             for light in lights:
@@ -304,9 +304,10 @@ class AltitudeLUT(eqx.Module):
 
 
 def _layered_frame(media):
-    """The medium whose altitude and local zenith the altitude table uses: the atmosphere if there is one."""
+    """The medium whose altitude and local zenith the altitude table uses: the one with a ground (the
+    atmosphere) if there is one."""
     for medium in media:
-        if isinstance(medium, EarthAtmosphere):
+        if medium.has_ground:
             return medium
     return None
 
@@ -316,7 +317,7 @@ def _altitude_ranges(media):
     atmosphere = _layered_frame(media)
     ranges = []
     for medium in media:
-        if isinstance(medium, HeightFog):
+        if medium.is_layered and not medium.has_ground:  # a height fog
             low = medium.base_m - FOG_DEPTH_SCALE_HEIGHTS * medium.scale_height_m
             if atmosphere is not None:  # the ground at altitude 0 ends the fog
                 low = jnp.maximum(low, 0.0)

@@ -89,7 +89,7 @@ def order_ratio(medium) -> float | None:
     4V/S$ the box's mean chord (a cube of side s: 2s/3). Grid fog uses its mean density. An estimate: higher
     orders, concentrated deeper in the box, escape less, so their true ratio is somewhat larger.
     """
-    if isinstance(medium, FogRegion):
+    if medium.confined:  # a `FogRegion`
         size = np.asarray(medium.box_max, float) - np.asarray(medium.box_min, float)
         if np.any(size <= 0.0):
             return 0.0
@@ -101,9 +101,8 @@ def order_ratio(medium) -> float | None:
     if not bounded(medium):
         return None
     rho = float(np.asarray(medium.rho))
-    density = getattr(medium, "density", None)
-    if density is not None:
-        rho *= float(np.mean(np.asarray(density, float)))
+    if medium.is_heterogeneous:  # a grid fog: its mean node density
+        rho *= float(np.mean(np.asarray(medium.density, float)))
     size = np.asarray(medium.box_max, float) - np.asarray(medium.box_min, float)
     return _box_ratio(medium, rho, size)
 

@@ -83,10 +83,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from scatter_jax.geometry._intersect import ray_box
-from scatter_jax.geometry._surfaces import Ground
 from scatter_jax.integrate._march import light_transmittance, segment_mean_transmittance
-from scatter_jax.media._grid_fog import GridFog
-from scatter_jax.media._media import BoxFog, HeightFog
 from scatter_jax.multiple._source import MultipleSource, medium_orders, region_orders
 
 # The degree L of the voxels' spherical-harmonic radiance: (L + 1)² = 16 numbers per voxel and channel. δ-M keeps
@@ -125,7 +122,7 @@ COLUMN_POINTS = 4
 
 def bounded(medium) -> bool:
     """Whether this method serves the medium: an axis-aligned box of fog (box or grid fog)."""
-    return isinstance(medium, (BoxFog, GridFog))
+    return medium.is_bounded
 
 
 # --------------------------------------------------------------------------- positional lights in height fog
@@ -151,7 +148,7 @@ REGION_READS_PER_RAY = 64
 
 def serves_region(medium, light) -> bool:
     """Whether this method adds `light`'s multiple scattering in the unbounded `medium` on a region."""
-    return isinstance(medium, HeightFog) and light.positional
+    return medium.positional_regions and light.positional
 
 
 def region_box(medium, light, geometry=()):
@@ -163,7 +160,7 @@ def region_box(medium, light, geometry=()):
     top = jnp.minimum(box_max[2], medium.top_m)
     bottom = box_min[2]
     for surface in geometry:
-        if isinstance(surface, Ground):
+        if surface.is_ground_plane:
             # Light below the ground never reaches the fog the camera sees above it (and vice versa).
             below = surface.height_m <= light.position[2]
             bottom = jnp.where(below, jnp.maximum(bottom, surface.height_m), bottom)
@@ -175,6 +172,14 @@ class FogRegion:
     """An unbounded fog seen over a box (`region_box`), with the interface of the bounded media that
     `build_medium` uses: `box_min`, `box_max`, `rho` (1: the density is the fog's own, ρ included),
     `profile(points)` (density at points (..., 3)), `components()`, and the fog's own columns."""
+
+    # The `Medium` capabilities the voxel method asks: a box of varying density, cut from an unbounded fog.
+    is_bounded = True
+    is_heterogeneous = True
+    is_layered = False
+    has_ground = False
+    positional_regions = False
+    confined = True
 
     def __init__(self, medium, box_min, box_max):
         self.medium = medium
@@ -301,7 +306,7 @@ class _Voxels:
         self.centres = medium.box_min + (jnp.asarray(index, dtype) + 0.5) * self.spacing
         self.volume = jnp.prod(self.spacing)
         self.radius = (3.0 * self.volume / (4.0 * math.pi)) ** (1.0 / 3.0)
-        self.heterogeneous = isinstance(medium, (GridFog, FogRegion))
+        self.heterogeneous = medium.is_heterogeneous
         if self.heterogeneous:
             # The voxel average of the trilinear profile by 2³ Gauss points (exact where a voxel lies in one
             # cell of the node grid).
@@ -555,7 +560,7 @@ def _light_order_one(voxels, media, light, p_k, medium, forward_beta):
     $E\,T'\,p'(\boldsymbol\omega\cdot\mathbf a)$, a the light's propagation direction at the voxel, T' its
     transmittance with this medium's extinction δ-M scaled (`_scaled_light`); for a `FogRegion` their mean
     over `REGION_SUBVOXEL`³ points of the voxel (its edge cuts the voxels)."""
-    n_sub = REGION_SUBVOXEL if isinstance(medium, FogRegion) else 1  # 1: the centre alone
+    n_sub = REGION_SUBVOXEL if medium.confined else 1  # 1: the centre alone
     f = (np.arange(n_sub) + 0.5) / n_sub - 0.5
     sub = np.stack(np.meshgrid(f, f, f, indexing="ij"), axis=-1).reshape(-1, 3)
     points = voxels.centres[:, None, :] + jnp.asarray(sub, voxels.spacing.dtype) * voxels.spacing  # (N, S, 3)
@@ -826,7 +831,7 @@ def build_medium(index, medium, media, scene, options, orders, lights=None) -> S
     near_gradient = (probed[1:4] - probed[4:7]) / (2.0 * step)
     return SegmentedSource(table=table, near_point=near_point, near_harmonics=probed[0], near_gradient=near_gradient,
                            near_radius=near_radius, camera_near=camera_near, forward_beta=forward_beta,
-                           lights=lights, confined=isinstance(medium, FogRegion),
+                           lights=lights, confined=medium.confined,
                            phase=phase, box_min=medium.box_min, box_max=medium.box_max, beta=beta, cells=cells,
                            medium_index=index)
 

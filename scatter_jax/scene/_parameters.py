@@ -23,13 +23,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from scatter_jax.media._grid_fog import GridFog
-from scatter_jax.media._media import BoxFog, EarthAtmosphere, HeightFog
 from scatter_jax.schema._schema import SceneError, split_key_path
-
-_FOG_FIELDS = {"beta": "beta", "absorption": "absorption", "rho": "rho", "phase.g": "phase.g"}
-_MIE_FIELDS = {"mie.beta": "mie_beta", "mie.absorption": "mie_absorption", "mie.rho": "mie_rho",
-               "mie.phase.g": "mie_phase.g"}
 
 
 @dataclass(frozen=True)
@@ -61,12 +55,11 @@ def _resolve_path(scene, name) -> tuple[str, int, str]:
     """A user name → (canonical path, medium index, field)."""
     media = scene.media
     if name in ("beta", "g", "rho", "absorption"):
-        for i, medium in enumerate(media):
-            if isinstance(medium, (BoxFog, GridFog, HeightFog)):
-                return _resolve_path(scene, f"media[{i}].{'phase.g' if name == 'g' else name}")
-        for i, medium in enumerate(media):
-            if isinstance(medium, EarthAtmosphere):
-                return _resolve_path(scene, f"media[{i}].mie.{'phase.g' if name == 'g' else name}")
+        # A fog's own fields first, then an atmosphere's Mie ones (`Medium.fit_fields`).
+        for prefix in ("", "mie."):
+            for i, medium in enumerate(media):
+                if f"{prefix}phase.g" in medium.fit_fields:
+                    return _resolve_path(scene, f"media[{i}].{prefix}{'phase.g' if name == 'g' else name}")
         raise SceneError(f"{name}: the scene has no fog or atmosphere to fit")
     parts = split_key_path(name)
     if len(parts) < 3 or parts[0] != "media" or not isinstance(parts[1], int):
@@ -75,7 +68,7 @@ def _resolve_path(scene, name) -> tuple[str, int, str]:
     if index >= len(media):
         raise SceneError(f"{name}: the scene has {len(media)} media")
     rest = ".".join(str(p) for p in parts[2:])
-    fields = _MIE_FIELDS if isinstance(media[index], EarthAtmosphere) else _FOG_FIELDS
+    fields = media[index].fit_fields
     if rest not in fields:
         raise SceneError(f"{name}: cannot fit {rest!r} of a {type(media[index]).__name__}; "
                          f"choose one of {', '.join(fields)}")

@@ -429,12 +429,13 @@ def parse_scene(document: dict, dtype=jnp.float32, base_dir=None) -> Scene:
     camera_section = root.section("camera")
     camera = _camera(camera_section)
 
-    media = []
+    media, kinds = [], []
     for s in root.items("media", min_length=1):
         kind = s.choice("kind", MEDIUM_KINDS)
         media.append(_MEDIUM_PARSERS[kind](s, ch))
+        kinds.append(kind)
         s.finish()
-    if sum(isinstance(m, EarthAtmosphere) for m in media) > 1:
+    if kinds.count("earth_atmosphere") > 1:
         raise SceneError("media: at most one earth_atmosphere per scene")
     # A `time` section sets the sun (the first directional light's to_light) before the lights are read.
     time_section = root.section("time", None, nullable=True)
