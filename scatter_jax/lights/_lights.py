@@ -14,7 +14,9 @@ segment subtends the same angle, so the 1/r² peak of a ray passing near the lig
 
 from __future__ import annotations
 
+import dataclasses
 import math
+from typing import ClassVar
 
 import equinox as eqx
 import jax.numpy as jnp
@@ -29,13 +31,27 @@ SUN_IRRADIANCE_RGB = (1.474, 1.8504, 1.91198)
 
 
 class Light(eqx.Module):
-    """Interface: `positional` (static), `interval(origin, direction)`, `arriving(position)`."""
+    """Interface: `positional` (static), `interval(origin, direction)`, `arriving(position)`.
+
+    Static class constants: `kind` (the scene's name for it), `shadow_projection` (the shadow map that sees
+    the scene from it: "orthographic", "perspective" or "cube").
+    """
 
     positional = False
+    kind: ClassVar[str] = "light"
+    shadow_projection: ClassVar[str | None] = None
 
     def arriving(self, position):
         """(unit direction to the light (3,), irradiance (c,) on a plane facing it, distance or inf)."""
         raise NotImplementedError
+
+    def without_disk(self) -> "Light":
+        """The light without a disk visible to camera rays (itself where it has none)."""
+        return self
+
+    def reach_radius_m(self) -> float:
+        """The radius (m) of a sphere about `position` that holds what a positional light lights (concrete)."""
+        raise NotImplementedError(f"{type(self).__name__} has no finite reach")
 
 
 class DirectionalLight(Light):
@@ -48,9 +64,14 @@ class DirectionalLight(Light):
     to_light: Float[Array, "3"]
     irradiance: Float[Array, " c"]
     angular_radius_rad: Float[Array, ""] | None = None
+    kind: ClassVar[str] = "directional"
+    shadow_projection: ClassVar[str] = "orthographic"
 
     def arriving(self, position):
         return self.to_light, self.irradiance, jnp.asarray(jnp.inf, position.dtype)
+
+    def without_disk(self):
+        return dataclasses.replace(self, angular_radius_rad=None)
 
     def disk_radiance(self, direction):
         """Radiance (c,) of the light's disk seen along unit `direction`; 0 outside the disk or without one."""
@@ -76,6 +97,8 @@ class PointLight(Light):
     intensity: Float[Array, " c"]
     range_m: Float[Array, ""]
     positional = True
+    kind: ClassVar[str] = "point"
+    shadow_projection: ClassVar[str] = "cube"
 
     def interval(self, origin, direction):
         return ray_sphere(origin, direction, self.position, self.range_m)
@@ -88,6 +111,9 @@ class PointLight(Light):
     def centre(self):
         return self.position
 
+    def reach_radius_m(self):
+        return float(self.range_m)
+
 
 class SpotLight(Light):
     position: Float[Array, "3"]
@@ -96,6 +122,8 @@ class SpotLight(Light):
     range_m: Float[Array, ""]
     intensity: Float[Array, " c"]
     positional = True
+    kind: ClassVar[str] = "spot"
+    shadow_projection: ClassVar[str] = "perspective"
 
     def interval(self, origin, direction):
         return ray_cone(origin, direction, self.position, self.axis, self.cos_half_angle, self.range_m)
@@ -109,6 +137,11 @@ class SpotLight(Light):
 
     def centre(self):
         return self.position
+
+    def reach_radius_m(self):
+        """The cone's bounding sphere about its apex: range / cos(half-angle)."""
+        radius = float(self.range_m)
+        return radius / max(float(self.cos_half_angle), 1e-6)
 
 
 def equiangular_fractions(origin, direction, light_position, t0, t1, fractions):

@@ -28,7 +28,6 @@ import numpy as np
 from jaxtyping import Array, Float
 
 from scatter_jax.geometry._surfaces import occluded
-from scatter_jax.lights._lights import DirectionalLight, PointLight, SpotLight
 
 DEFAULT_RESOLUTION = 512
 # Depth bias in texels: a sample this close behind the stored depth still counts as lit.
@@ -186,50 +185,65 @@ def _perspective_rays(resolution, u, v, w, tan_half, dtype):
     return directions.reshape(-1, 3)
 
 
-def build_shadow_map(light, casters, resolution):
-    """Ray-cast the depth map of `casters` (a non-empty tuple of surfaces) as seen from `light`."""
-    dtype = casters[0].albedo.dtype
-    if isinstance(light, DirectionalLight):
-        w = -light.to_light / jnp.linalg.norm(light.to_light)
-        u, v = _frame(w)
-        corners = _caster_bounds(casters)
-        pu, pv, pw = corners @ u, corners @ v, corners @ w
-        span = jnp.max(jnp.stack([jnp.ptp(pu), jnp.ptp(pv), jnp.ptp(pw)]))
-        # One texel of margin each side, and start the rays well before the nearest corner.
-        margin_u = (jnp.ptp(pu) + 1e-3 * span) / (resolution - 2)
-        margin_v = (jnp.ptp(pv) + 1e-3 * span) / (resolution - 2)
-        u0, v0, w0 = jnp.min(pu) - margin_u, jnp.min(pv) - margin_v, jnp.min(pw) - 0.01 * span - 1.0
-        extent_u = jnp.ptp(pu) + 2.0 * margin_u
-        extent_v = jnp.ptp(pv) + 2.0 * margin_v
-        corner = u0 * u + v0 * v + w0 * w
-        cu = _texel_centres(resolution, dtype) * extent_u
-        cv = _texel_centres(resolution, dtype) * extent_v
-        yy, xx = jnp.meshgrid(cv, cu, indexing="ij")
-        origins = (corner + xx[..., None] * u + yy[..., None] * v).reshape(-1, 3)
-        directions = jnp.broadcast_to(w, origins.shape)
-        depth = _first_distance(casters, origins, directions).reshape(1, resolution, resolution)
-        return OrthographicShadowMap(depth=depth, casters=casters, corner=corner, u=u, v=v, w=w,
-                                     extent_u=extent_u, extent_v=extent_v)
-    if isinstance(light, SpotLight):
-        w = light.axis
-        u, v = _frame(w)
-        sin_half = jnp.sqrt(jnp.maximum(1.0 - light.cos_half_angle ** 2, 0.0))
-        # The square frustum holds the cone, with two texels to spare for the filter.
-        tan_half = sin_half / light.cos_half_angle * (1.0 + 4.0 / resolution)
-        directions = _perspective_rays(resolution, u, v, w, tan_half, dtype)
+def _orthographic_map(light, casters, resolution, dtype):
+    """A directional light's map: parallel rays along −to_light over the casters' bounds."""
+    w = -light.to_light / jnp.linalg.norm(light.to_light)
+    u, v = _frame(w)
+    corners = _caster_bounds(casters)
+    pu, pv, pw = corners @ u, corners @ v, corners @ w
+    span = jnp.max(jnp.stack([jnp.ptp(pu), jnp.ptp(pv), jnp.ptp(pw)]))
+    # One texel of margin each side, and start the rays well before the nearest corner.
+    margin_u = (jnp.ptp(pu) + 1e-3 * span) / (resolution - 2)
+    margin_v = (jnp.ptp(pv) + 1e-3 * span) / (resolution - 2)
+    u0, v0, w0 = jnp.min(pu) - margin_u, jnp.min(pv) - margin_v, jnp.min(pw) - 0.01 * span - 1.0
+    extent_u = jnp.ptp(pu) + 2.0 * margin_u
+    extent_v = jnp.ptp(pv) + 2.0 * margin_v
+    corner = u0 * u + v0 * v + w0 * w
+    cu = _texel_centres(resolution, dtype) * extent_u
+    cv = _texel_centres(resolution, dtype) * extent_v
+    yy, xx = jnp.meshgrid(cv, cu, indexing="ij")
+    origins = (corner + xx[..., None] * u + yy[..., None] * v).reshape(-1, 3)
+    directions = jnp.broadcast_to(w, origins.shape)
+    depth = _first_distance(casters, origins, directions).reshape(1, resolution, resolution)
+    return OrthographicShadowMap(depth=depth, casters=casters, corner=corner, u=u, v=v, w=w,
+                                 extent_u=extent_u, extent_v=extent_v)
+
+
+def _perspective_map(light, casters, resolution, dtype):
+    """A spot light's map: a square frustum about its axis that holds the cone."""
+    w = light.axis
+    u, v = _frame(w)
+    sin_half = jnp.sqrt(jnp.maximum(1.0 - light.cos_half_angle ** 2, 0.0))
+    # The square frustum holds the cone, with two texels to spare for the filter.
+    tan_half = sin_half / light.cos_half_angle * (1.0 + 4.0 / resolution)
+    directions = _perspective_rays(resolution, u, v, w, tan_half, dtype)
+    origins = jnp.broadcast_to(light.position, directions.shape)
+    depth = _first_distance(casters, origins, directions).reshape(1, resolution, resolution)
+    return PerspectiveShadowMap(depth=depth, casters=casters, apex=light.position, u=u, v=v, w=w,
+                                tan_half=tan_half)
+
+
+def _cube_map(light, casters, resolution, dtype):
+    """A point light's map: the six faces of a cube about it."""
+    faces = []
+    for face in range(6):
+        w, u, v = _cube_face_basis(face, dtype)
+        directions = _perspective_rays(resolution, u, v, w, jnp.asarray(1.0, dtype), dtype)
         origins = jnp.broadcast_to(light.position, directions.shape)
-        depth = _first_distance(casters, origins, directions).reshape(1, resolution, resolution)
-        return PerspectiveShadowMap(depth=depth, casters=casters, apex=light.position, u=u, v=v, w=w,
-                                    tan_half=tan_half)
-    if isinstance(light, PointLight):
-        faces = []
-        for face in range(6):
-            w, u, v = _cube_face_basis(face, dtype)
-            directions = _perspective_rays(resolution, u, v, w, jnp.asarray(1.0, dtype), dtype)
-            origins = jnp.broadcast_to(light.position, directions.shape)
-            faces.append(_first_distance(casters, origins, directions).reshape(resolution, resolution))
-        return CubeShadowMap(depth=jnp.stack(faces), casters=casters, apex=light.position)
-    raise TypeError(f"no shadow map for a {type(light).__name__}")
+        faces.append(_first_distance(casters, origins, directions).reshape(resolution, resolution))
+    return CubeShadowMap(depth=jnp.stack(faces), casters=casters, apex=light.position)
+
+
+_MAP_BUILDERS = {"orthographic": _orthographic_map, "perspective": _perspective_map, "cube": _cube_map}
+
+
+def build_shadow_map(light, casters, resolution):
+    """Ray-cast the depth map of `casters` (a non-empty tuple of surfaces) as seen from `light` (by its
+    `shadow_projection`)."""
+    dtype = casters[0].albedo.dtype
+    if light.shadow_projection not in _MAP_BUILDERS:
+        raise TypeError(f"no shadow map for a {type(light).__name__}")
+    return _MAP_BUILDERS[light.shadow_projection](light, casters, resolution, dtype)
 
 
 def build_shadow_maps(geometry, lights, casters_per_light, resolutions):
@@ -256,14 +270,12 @@ def shadow_casters(light, geometry) -> tuple[int, ...]:
     for k, surface in enumerate(geometry):
         if not surface.casts_shadows:
             continue
-        if isinstance(light, DirectionalLight):
+        if not light.positional:
             indices.append(k)
             continue
         lo, hi = (np.asarray(b, float) for b in surface.bounds())
         centre = np.asarray(light.position, float)
-        radius = float(light.range_m)
-        if isinstance(light, SpotLight):
-            radius = radius / max(float(light.cos_half_angle), 1e-6)
+        radius = light.reach_radius_m()
         if _box_sphere_overlap(lo, hi, centre, radius):
             indices.append(k)
     return tuple(indices)

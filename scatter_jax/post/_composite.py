@@ -45,7 +45,6 @@ changing one, or the time of a sequence's frame, does not recompile. `mode`, `le
 
 from __future__ import annotations
 
-import dataclasses
 import math
 
 import equinox as eqx
@@ -55,7 +54,6 @@ import numpy as np
 from jaxtyping import Array, Float
 
 from scatter_jax.integrate._march import light_transmittance, march_ray
-from scatter_jax.lights._lights import DirectionalLight
 
 COMPOSITE_MODES = ("paper", "physical", "none")
 
@@ -159,8 +157,7 @@ class Composite(eqx.Module):
         sun_radiance = jax.vmap(lambda x: sun.irradiance * light_transmittance(media, x, sun.to_light))(points)
         sun_radiance = sun_radiance / math.pi
         # The sky's irradiance without the sun's disk: the direct sun is C_sun.
-        diffuse_lights = tuple(dataclasses.replace(light, angular_radius_rad=None)
-                               if isinstance(light, DirectionalLight) else light for light in lights)
+        diffuse_lights = tuple(light.without_disk() for light in lights)
         directions, weights = hemisphere_quadrature(self.zenith_steps, self.azimuth_steps)
         directions = jnp.asarray(directions, dtype)
         weights = jnp.asarray(weights, dtype)
@@ -240,7 +237,7 @@ def parse_composite(s, lights, camera, clock, dtype) -> Composite:
     (its `look_at`); `clock`: the scene's `solar.SunClock` or None (the default `time_h`).
     """
     mode = s.choice("mode", COMPOSITE_MODES, "paper")
-    sun_index = next((i for i, light in enumerate(lights) if isinstance(light, DirectionalLight)), None)
+    sun_index = next((i for i, light in enumerate(lights) if not light.positional), None)
     if sun_index is None and mode != "none":
         raise s.error("mode", f"{mode!r} needs a directional light (the sun) in lights")
     if "time_h" in s.data or clock is None:

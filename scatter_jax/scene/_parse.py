@@ -314,7 +314,7 @@ def _sky(s: Section, lights, wavelengths):
     albedo = s.number("albedo", 0.1, lo=0.0, hi=1.0)
     scale = s.number("scale", 1.0, lo=0.0)
     s.finish()
-    if not lights or not isinstance(lights[0], DirectionalLight):
+    if not lights or lights[0].positional:
         raise s.error("kind", "a Hosek–Wilkie sky is lit by the sun: lights[0] must be a directional light")
     to_sun = np.asarray(lights[0].to_light, float)
     elevation = math.degrees(math.asin(max(-1.0, min(1.0, to_sun[2]))))
@@ -408,7 +408,7 @@ _MEDIUM_PARSERS = {"box_fog": _box_fog, "grid_fog": _grid_fog, "height_fog": _he
 def _warn_unserved_lights(media, lights, options):
     """A warning for each positional light whose multiple scattering in a height fog is left out."""
     for i, k in unserved_lights(media, lights, options):
-        kind = "spot" if isinstance(lights[k], SpotLight) else "point"
+        kind = lights[k].kind
         warnings.warn(f"render.multiple.method: lights[{k}] ({kind}) adds no multiple scattering in media[{i}] "
                       f"(height_fog) with {options.method!r}, only single: the \"segmented\" method computes it "
                       f"(docs/multiple_scattering.md)", stacklevel=4)
