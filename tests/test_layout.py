@@ -96,3 +96,60 @@ def test_no_private_name_imported_from_another_module():
             if name.startswith("_") and not name.startswith("__") and f"{source}.{name}" not in MODULES:
                 offences.append(f"{module}: from {source} import {name}")
     assert not offences, "\n".join(offences)
+
+
+def _capability_classes() -> dict[str, str]:
+    """The phase, medium, light and surface classes (and multiple scattering's `FogRegion`): name → the
+    module that defines it."""
+    import inspect
+
+    import scatter_jax
+    from scatter_jax.geometry._surfaces import Surface
+    from scatter_jax.lights._lights import Light
+    from scatter_jax.multiple._segmented import FogRegion
+
+    def subclasses(base):
+        found, todo = set(), [base]
+        while todo:
+            cls = todo.pop()
+            found.add(cls)
+            todo.extend(cls.__subclasses__())
+        return found
+
+    classes = set()
+    for base in (scatter_jax.media.Phase, scatter_jax.media.Medium, Light, Surface):
+        classes |= subclasses(base)
+    classes |= {cls for _, cls in inspect.getmembers(scatter_jax.lights, inspect.isclass) if issubclass(cls, Light)}
+    classes.add(FogRegion)
+    return {cls.__name__: cls.__module__ for cls in classes if cls.__module__.startswith(PACKAGES)}
+
+
+def _calls(name: str):
+    """(module, call node) for every call of the builtin `name` in `scatter_jax` and `fitting`."""
+    for module, path in MODULES.items():
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Call) and isinstance(node.func, ast.Name) and node.func.id == name:
+                yield module, node
+
+
+def test_no_isinstance_on_phase_medium_or_light_outside_its_module():
+    classes = _capability_classes()
+    assert {"HenyeyGreensteinPhase", "BoxFog", "GridFog", "EarthAtmosphere", "SpotLight", "Ground",
+            "FogRegion"} <= set(classes)
+    offences = []
+    for module, call in _calls("isinstance"):
+        if len(call.args) != 2:
+            continue
+        kinds = call.args[1].elts if isinstance(call.args[1], ast.Tuple) else [call.args[1]]
+        for kind in kinds:
+            name = kind.id if isinstance(kind, ast.Name) else kind.attr if isinstance(kind, ast.Attribute) else None
+            if name in classes and classes[name] != module:
+                offences.append(f"{module}:{call.lineno}: isinstance(…, {name}) (defined in {classes[name]})")
+    assert not offences, "ask the object (a property or method on its base class):\n" + "\n".join(offences)
+
+
+def test_no_hasattr_or_getattr_default_dispatch():
+    offences = [f"{module}:{call.lineno}: hasattr" for module, call in _calls("hasattr")]
+    offences += [f"{module}:{call.lineno}: getattr(…, None)" for module, call in _calls("getattr")
+                 if len(call.args) == 3 and isinstance(call.args[2], ast.Constant) and call.args[2].value is None]
+    assert not offences, "declare the capability on the base class instead:\n" + "\n".join(offences)
