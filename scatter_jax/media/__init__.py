@@ -5,11 +5,15 @@ from ._grid_fog import GridFog as GridFog
 from ._grid_fog import attach_lights as attach_lights
 from ._grid_fog import corner_table as corner_table
 from ._grid_fog import trilinear as trilinear
+from ._media import FOG_FIT_FIELDS as FOG_FIT_FIELDS
+from ._media import MAJORANT_PIECES as MAJORANT_PIECES
+from ._media import MIE_FIT_FIELDS as MIE_FIT_FIELDS
 from ._media import UNBOUNDED_COLUMN as UNBOUNDED_COLUMN
 from ._media import BoxFog as BoxFog
 from ._media import EarthAtmosphere as EarthAtmosphere
 from ._media import HeightFog as HeightFog
 from ._media import Medium as Medium
+from ._media import max_extinction as max_extinction
 from ._phase import CORNETTE_SHANKS_G_RANGE as CORNETTE_SHANKS_G_RANGE
 from ._phase import HG_G_RANGE as HG_G_RANGE
 from ._phase import CornetteShanksPhase as CornetteShanksPhase
