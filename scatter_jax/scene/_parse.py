@@ -318,7 +318,7 @@ def _sky(s: Section, lights, wavelengths):
     albedo = s.number("albedo", 0.1, lo=0.0, hi=1.0)
     scale = s.number("scale", 1.0, lo=0.0)
     s.finish()
-    if not lights or not isinstance(lights[0], DirectionalLight):
+    if not lights or lights[0].positional:
         raise s.error("kind", "a Hosek–Wilkie sky is lit by the sun: lights[0] must be a directional light")
     to_sun = np.asarray(lights[0].to_light, float)
     elevation = math.degrees(math.asin(max(-1.0, min(1.0, to_sun[2]))))
@@ -412,7 +412,7 @@ _MEDIUM_PARSERS = {"box_fog": _box_fog, "grid_fog": _grid_fog, "height_fog": _he
 def _warn_unserved_lights(media, lights, options):
     """A warning for each positional light whose multiple scattering in a height fog is left out."""
     for i, k in unserved_lights(media, lights, options):
-        kind = "spot" if isinstance(lights[k], SpotLight) else "point"
+        kind = lights[k].kind
         warnings.warn(f"render.multiple.method: lights[{k}] ({kind}) adds no multiple scattering in media[{i}] "
                       f"(height_fog) with {options.method!r}, only single: the \"segmented\" method computes it "
                       f"(docs/multiple_scattering.md)", stacklevel=4)
@@ -433,12 +433,13 @@ def parse_scene(document: dict, dtype=jnp.float32, base_dir=None) -> Scene:
     camera_section = root.section("camera")
     camera = _camera(camera_section)
 
-    media = []
+    media, kinds = [], []
     for s in root.items("media", min_length=1):
         kind = s.choice("kind", MEDIUM_KINDS)
         media.append(_MEDIUM_PARSERS[kind](s, ch))
+        kinds.append(kind)
         s.finish()
-    if sum(isinstance(m, EarthAtmosphere) for m in media) > 1:
+    if kinds.count("earth_atmosphere") > 1:
         raise SceneError("media: at most one earth_atmosphere per scene")
     # A `time` section sets the sun (the first directional light's to_light) before the lights are read.
     time_section = root.section("time", None, nullable=True)
