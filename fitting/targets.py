@@ -9,6 +9,7 @@ import math
 import jax.numpy as jnp
 import numpy as np
 
+from scatter_jax.lights import first_directional_index
 from scatter_jax.schema._schema import SceneError
 from scatter_jax.sky import hosek_wilkie
 
@@ -36,7 +37,7 @@ def hosek_wilkie_target(spec: str, scene, supersample: int = 2) -> np.ndarray:
     """(H, W, 3) Hošek–Wilkie radiance seen by the scene's camera; NaN where any sub-ray is below the
     horizon."""
     values = parse_hosek_spec(spec)
-    index = next((i for i, light in enumerate(scene.lights) if not light.positional), None)
+    index = first_directional_index(scene.lights)
     if index is None:
         raise SceneError(f"{spec}: lights: the scene has no directional light to take the sun's direction from")
     sun = np.asarray(scene.lights[index].to_light, float)

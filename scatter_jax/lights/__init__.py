@@ -6,6 +6,7 @@ from ._lights import Light as Light
 from ._lights import PointLight as PointLight
 from ._lights import SpotLight as SpotLight
 from ._lights import equiangular_fractions as equiangular_fractions
+from ._lights import first_directional_index as first_directional_index
 from ._shadow_maps import BIAS_TEXELS as BIAS_TEXELS
 from ._shadow_maps import DEFAULT_RESOLUTION as DEFAULT_RESOLUTION
 from ._shadow_maps import CubeShadowMap as CubeShadowMap

@@ -154,3 +154,8 @@ def equiangular_fractions(origin, direction, light_position, t0, t1, fractions):
     theta1 = jnp.arctan2(t1 - t_closest, distance)
     t = t_closest + distance * jnp.tan(theta0 + fractions * (theta1 - theta0))
     return jnp.clip(t, t0, t1)
+
+
+def first_directional_index(lights) -> int | None:
+    """The index of the first directional light in `lights` (the sun of a sky model or a composite), or None."""
+    return next((i for i, light in enumerate(lights) if not light.positional), None)

@@ -22,8 +22,6 @@ from ._lut import component_betas as component_betas
 from ._lut import component_cosines as component_cosines
 from ._lut import fibonacci_sphere as fibonacci_sphere
 from ._lut import in_scattered as in_scattered
-from ._lut import is_bounded_fog as is_bounded_fog
-from ._lut import is_layered as is_layered
 from ._lut import mean_cosine as mean_cosine
 from ._lut import trilinear_centres as trilinear_centres
 from ._lut import voxel_centres as voxel_centres
@@ -54,7 +52,6 @@ from ._segmented import SegmentedSource as SegmentedSource
 from ._segmented import angular_basis as angular_basis
 from ._segmented import ball_kernel as ball_kernel
 from ._segmented import basis_weights as basis_weights
-from ._segmented import bounded as bounded
 from ._segmented import build_medium as build_medium
 from ._segmented import delta_m_phase as delta_m_phase
 from ._segmented import direction_products as direction_products

@@ -101,16 +101,6 @@ def fibonacci_sphere(n: int) -> np.ndarray:
     return np.stack([r * np.cos(phi), r * np.sin(phi), z], axis=-1)
 
 
-def is_bounded_fog(medium) -> bool:
-    """Box-shaped fog (box and grid fog: `Medium.is_bounded`): the voxel table's media."""
-    return medium.is_bounded
-
-
-def is_layered(medium) -> bool:
-    """Horizontally homogeneous media (`Medium.is_layered`): the altitude table's."""
-    return medium.is_layered
-
-
 def _coefficients(media, densities):
     """σ_s (c,) and σ_t (c,) of `media` from their density tuples (any leading shape broadcast)."""
     sigma_s = 0.0
@@ -443,7 +433,7 @@ def component_cosines(medium):
 def build_sky_average(scene, media, options) -> tuple[SkyAverage | None, tuple]:
     """The altitude table of the scene's layered media as a `SkyAverage` (None without any, or without a
     directional light), and the indices of those media."""
-    indices = tuple(i for i, m in enumerate(media) if is_layered(m))
+    indices = tuple(i for i, m in enumerate(media) if m.is_layered)
     directional = [light for light in scene.lights if not light.positional]
     if not indices or not directional:
         return None, indices
@@ -551,7 +541,7 @@ def build(scene, media, options) -> tuple[SkyAverage | None, list]:
                                       cosines=tuple(component_cosines(media[i]) for i in indices), media_indices=indices))
     if options.method == "lut":
         for index, medium in enumerate(media):
-            if is_bounded_fog(medium) and medium_orders(options, index) != 1:
+            if medium.is_bounded and medium_orders(options, index) != 1:
                 lut = build_voxel_lut(medium, media, scene.lights, options.grid, options.directions, sky, series)
                 sources.append(VoxelSource(lut=lut, betas=component_betas(medium), cosines=component_cosines(medium),
                                            medium_index=index))

@@ -28,7 +28,7 @@ import numpy as np
 from scatter_jax.multiple import _lut as multiple_lut
 from scatter_jax.multiple import _segmented as multiple_segmented
 from scatter_jax.multiple import _skylight as skylight
-from scatter_jax.multiple._segmented import FogRegion, bounded, delta_m_phase, region_box, serves_region
+from scatter_jax.multiple._segmented import FogRegion, delta_m_phase, region_box, serves_region
 from scatter_jax.multiple._source import (
     DEFAULT_TRACED_ORDERS,
     MultipleOptions,
@@ -98,7 +98,7 @@ def order_ratio(medium) -> float | None:
         points = np.asarray(medium.box_min, float) + fractions * size
         rho = float(np.mean(np.asarray(medium.profile(jnp.asarray(points, medium.box_min.dtype)), float)))
         return _box_ratio(medium, rho, size)
-    if not bounded(medium):
+    if not medium.is_bounded:
         return None
     rho = float(np.asarray(medium.rho))
     if medium.is_heterogeneous:  # a grid fog: its mean node density
@@ -156,7 +156,7 @@ def resolve_orders(options: MultipleOptions, media, lights=(), geometry=()) -> M
             q = order_ratio(medium)
         except (jax.errors.ConcretizationTypeError, jax.errors.TracerArrayConversionError):  # under a trace
             q = None
-            if bounded(medium):
+            if medium.is_bounded:
                 resolved.append(DEFAULT_TRACED_ORDERS)
                 continue
         resolved.append(options.orders if q is None else orders_for_ratio(q, options.tolerance))

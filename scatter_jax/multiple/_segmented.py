@@ -120,11 +120,6 @@ MAX_TAIL_RATIO = 0.98
 COLUMN_POINTS = 4
 
 
-def bounded(medium) -> bool:
-    """Whether this method serves the medium: an axis-aligned box of fog (box or grid fog)."""
-    return medium.is_bounded
-
-
 # --------------------------------------------------------------------------- positional lights in height fog
 # A point or spot light lights an unbounded fog (a height fog) only within its range; the altitude table of
 # `multiple_lut`, which holds the directional lights' multiple scattering there, cannot hold a light that is
@@ -888,7 +883,7 @@ def build(scene, media, options) -> list:
         return []
     sources = []
     for index, medium in enumerate(media):
-        if not bounded(medium):
+        if not medium.is_bounded:
             continue
         orders = medium_orders(options, index)
         if orders < 2:

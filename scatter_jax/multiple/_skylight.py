@@ -34,7 +34,6 @@ from scatter_jax.multiple._lut import (
     component_cosines,
     fibonacci_sphere,
     in_scattered,
-    is_bounded_fog,
     voxel_centres,
 )
 from scatter_jax.multiple._source import MultipleSource
@@ -81,4 +80,4 @@ def build(scene, media, options, sky: SkyAverage | None) -> list:
         return []
     return [SkylightSource(sky=sky, shadow=mean_box_transmittance(medium, options.grid, options.directions),
                            betas=component_betas(medium), cosines=component_cosines(medium), medium_index=index)
-            for index, medium in enumerate(media) if is_bounded_fog(medium)]
+            for index, medium in enumerate(media) if medium.is_bounded]

@@ -54,6 +54,7 @@ import numpy as np
 from jaxtyping import Array, Float
 
 from scatter_jax.integrate._march import light_transmittance, march_ray
+from scatter_jax.lights._lights import first_directional_index
 
 COMPOSITE_MODES = ("paper", "physical", "none")
 
@@ -237,7 +238,7 @@ def parse_composite(s, lights, camera, clock, dtype) -> Composite:
     (its `look_at`); `clock`: the scene's `solar.SunClock` or None (the default `time_h`).
     """
     mode = s.choice("mode", COMPOSITE_MODES, "paper")
-    sun_index = next((i for i, light in enumerate(lights) if not light.positional), None)
+    sun_index = first_directional_index(lights)
     if sun_index is None and mode != "none":
         raise s.error("mode", f"{mode!r} needs a directional light (the sun) in lights")
     if "time_h" in s.data or clock is None:
