@@ -21,6 +21,7 @@ import time
 import warnings
 from dataclasses import dataclass, field
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -136,23 +137,13 @@ def fit_views(views: list[View], free=("beta", "g"), *, init: dict | None = None
                           jnp.zeros((n_exposure,), dtype)])
     n_params = len(parameters)
 
-    def residual_fn(u, args):
-        pieces = []
-        for (scene, target, weights, scale), ps, colour in zip(args[0], per_view, args[1]):
-            values = [p.from_unbounded(u[i]) for i, p in enumerate(ps)]
-            image = sj.render(P.set_values(scene, ps, values, colour))
-            if n_exposure:
-                image = image * jnp.exp(u[n_params:])
-            pieces.append(residuals(image, target, weights, scale, space))
-        return jnp.concatenate(pieces)
-
+    residual_fn = _Residuals(tuple(tuple(ps) for ps in per_view), n_params, n_exposure, space)
     args = (prepared, colours)
-    loss_of = jax.jit(lambda u, a: 0.5 * jnp.sum(residual_fn(u, a) ** 2))
 
     def on_step(step, u):
         if progress is not None:
             values = [float(p.from_unbounded(u[i])) for i, p in enumerate(parameters)]
-            progress(step, float(loss_of(u, args)), dict(zip(free, values)))
+            progress(step, float(_loss(residual_fn, u, args)), dict(zip(free, values)))
 
     began = time.perf_counter()
     # optimistix builds Levenberg–Marquardt's damping rows from Python floats: with 64-bit JAX on, they come out
@@ -161,12 +152,12 @@ def fit_views(views: list[View], free=("beta", "g"), *, init: dict | None = None
     with precision:
         outcome = solve(solver, residual_fn, u0, args, max_steps=max_steps, on_step=on_step, rtol=rtol)
     u = outcome.y
-    residual = residual_fn(u, args)
+    residual, jac_u = _residuals_and_jacobian(residual_fn, u, args)
     loss = float(0.5 * jnp.sum(residual ** 2))
     if not np.isfinite(loss):
         outcome.converged = False
         outcome.message = "the loss is not finite at the solution"
-    jac_u = np.asarray(jax.jacfwd(residual_fn)(u, args), float)
+    jac_u = np.asarray(jac_u, float)
     values = np.asarray([float(p.from_unbounded(u[i])) for i, p in enumerate(parameters)])
     exposure_values = np.exp(np.asarray(u[n_params:], float))
     d_theta = np.concatenate([_unit_jacobian_diagonal(parameters, values), exposure_values])
@@ -202,6 +193,40 @@ def fit_views(views: list[View], free=("beta", "g"), *, init: dict | None = None
                      time_s=elapsed, exposure=[float(x) for x in exposure_values] or None,
                      condition_number=condition, identifiable=degeneracy is None or condition <
                      DEGENERATE_CONDITION, degeneracy=degeneracy, relative_rmse=rmses)
+
+
+class _Residuals(eqx.Module):
+    """The residual vector of every view at the solver's unbounded coordinates u (parameters, then the
+    exposure's logs): `residuals.residuals` of each view's render, concatenated. A module, compared by its
+    static fields (the parameters, the exposure's size, the space), so that every fit of the same structure
+    reuses the compiled steps, Jacobian and loss (`solvers`, `_loss`, `_residuals_and_jacobian`)."""
+
+    per_view: tuple
+    n_params: int
+    n_exposure: int
+    space: str
+
+    def __call__(self, u, args):
+        pieces = []
+        for (scene, target, weights, scale), ps, colour in zip(args[0], self.per_view, args[1]):
+            values = [p.from_unbounded(u[i]) for i, p in enumerate(ps)]
+            image = sj.render(P.set_values(scene, ps, values, colour))
+            if self.n_exposure:
+                image = image * jnp.exp(u[self.n_params:])
+            pieces.append(residuals(image, target, weights, scale, self.space))
+        return jnp.concatenate(pieces)
+
+
+@eqx.filter_jit
+def _loss(residual_fn, u, args):
+    """½‖r(u)‖², for the progress report."""
+    return 0.5 * jnp.sum(residual_fn(u, args) ** 2)
+
+
+@eqx.filter_jit
+def _residuals_and_jacobian(residual_fn, u, args):
+    """r(u) and its forward-mode Jacobian dr/du at the solution, in one compiled call."""
+    return residual_fn(u, args), jax.jacfwd(residual_fn)(u, args)
 
 
 def _warn_differing_views(views, per_view, colours, init):

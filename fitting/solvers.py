@@ -23,28 +23,50 @@ class SolverOutcome:
     message: str
 
 
+class _Objective(eqx.Module):
+    """What optimistix minimises, with its (empty) auxiliary output: the residual vector itself (least
+    squares) or ½‖r‖². A module compared by value, so that the jitted steps below serve every fit of the same
+    structure."""
+
+    fn: object
+    least_squares: bool
+
+    def __call__(self, y, args):
+        r = self.fn(y, args)
+        return (r if self.least_squares else 0.5 * jnp.sum(r ** 2)), None
+
+
+# optimistix's interactive interface (init / step / terminate), each compiled once per solver, objective and
+# problem structure, not once per fit.
+@eqx.filter_jit
+def _init(solver, objective, y, args):
+    f_struct, aux_struct = jax.eval_shape(objective, y, args)
+    return solver.init(objective, y, args, {}, f_struct, aux_struct, frozenset())
+
+
+@eqx.filter_jit
+def _step(solver, objective, y, state, args):
+    return solver.step(objective, y, args, {}, state, frozenset())
+
+
+@eqx.filter_jit
+def _terminate(solver, objective, y, state, args):
+    return solver.terminate(objective, y, args, {}, state, frozenset())
+
+
 def _optimistix(solver, fn, y0, args, max_steps, on_step, least_squares):
     """Drive an optimistix solver with init/step/terminate (its documented interactive use)."""
-    options: dict = {}
-    tags = frozenset()
-    if least_squares:
-        wrapped = lambda y, a: (fn(y, a), None)  # noqa: E731
-    else:
-        wrapped = lambda y, a: (0.5 * jnp.sum(fn(y, a) ** 2), None)  # noqa: E731
-    f_struct, aux_struct = jax.eval_shape(wrapped, y0, args)
-    init = eqx.filter_jit(lambda y, a: solver.init(wrapped, y, a, options, f_struct, aux_struct, tags))
-    step = eqx.filter_jit(lambda y, s, a: solver.step(wrapped, y, a, options, s, tags))
-    terminate = eqx.filter_jit(lambda y, s, a: solver.terminate(wrapped, y, a, options, s, tags))
-    state = init(y0, args)
+    objective = _Objective(fn, least_squares)
+    state = _init(solver, objective, y0, args)
     y = y0
     steps = 0
     result = optx.RESULTS.successful
     done = False
     while steps < max_steps:
-        done, result = terminate(y, state, args)
+        done, result = _terminate(solver, objective, y, state, args)
         if bool(done):
             break
-        y, state, _ = step(y, state, args)
+        y, state, _ = _step(solver, objective, y, state, args)
         steps += 1
         on_step(steps, y)
     done = bool(done)

@@ -15,7 +15,7 @@ A solver works on unbounded numbers u; each parameter maps u to its valid range 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Callable
 
 import equinox as eqx
@@ -35,7 +35,9 @@ class Parameter:
     kind: str          # "positive" or "interval"
     lo: float = 0.0
     hi: float = 1.0
-    get: Callable = None  # scene -> array (a scalar, or (c,) for coefficients)
+    # scene -> array (a scalar, or (c,) for coefficients). Not compared: `path` determines it, and a fit's
+    # compiled functions are reused for every equal set of parameters (fitting.fit._Residuals).
+    get: Callable = field(default=None, compare=False)
     shape_of: tuple = ()
 
     def to_unbounded(self, value):
