@@ -27,7 +27,9 @@ def main():
     parser.add_argument("--dry", action="store_true", help="tiny sizes, for a CPU check of the script")
     parser.add_argument("--out", default=".")
     args = parser.parse_args()
-    sizes = ((64, 36), (96, 54)) if args.dry else ((1280, 720), (1920, 1080))
+    # The dry run checks the script on the CPU (tests/test_render_path.py): one tiny size, one repeat.
+    sizes = ((64, 36),) if args.dry else ((1280, 720), (1920, 1080))
+    repeats = 1 if args.dry else 5
     document = json.loads((ROOT / "data/scenes/default.json").read_text())
     rows = []
     for width, height in sizes:
@@ -38,7 +40,7 @@ def main():
             sj.render(scene, samples=samples).block_until_ready()
             first = time.perf_counter() - start
             times = []
-            for _ in range(5):
+            for _ in range(repeats):
                 start = time.perf_counter()
                 sj.render(scene, samples=samples).block_until_ready()
                 times.append(time.perf_counter() - start)

@@ -8,12 +8,19 @@ version) for:
 - `single_outside_hg`: the same scene, single scattering (`max_depth = 2`), 16384 spp: the target of the fit's CI
   case (tests/reference/test_mitsuba_fit.py::test_fit_recovers_beta_and_g_from_cached_mitsuba).
 
-    .venv/bin/python benchmarks/make_mitsuba_ci_references.py
+With `--renders`, also tests/data/mitsuba_ci_renders.npz: every Mitsuba render the CI cases of tests/reference
+(`slow and ci`) ask for, each seed's image, keyed by `mitsuba_scenes.render_key` (recorded by running those
+tests with `SCATTER_JAX_RECORD_MITSUBA` set, which renders every case live).
+
+    .venv/bin/python benchmarks/make_mitsuba_ci_references.py [--renders]
 """
 
 from __future__ import annotations
 
+import os
+import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -32,7 +39,24 @@ CASES = {
 }
 
 
+def record_ci_renders() -> None:
+    """Run the CI cases of tests/reference with recording on and pack their renders."""
+    from tests.reference.mitsuba_scenes import RECORD_ENV, RENDER_CACHE
+
+    with tempfile.TemporaryDirectory() as folder:
+        env = dict(os.environ, **{RECORD_ENV: folder})
+        start = time.perf_counter()
+        subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-m", "slow and ci",
+                        "tests/reference"], cwd=ROOT, env=env, check=True)
+        renders = {path.stem: np.load(path) for path in sorted(Path(folder).glob("*.npy"))}
+        np.savez_compressed(RENDER_CACHE, **renders)
+        print(f"{len(renders)} cases recorded in {time.perf_counter() - start:.0f} s → {RENDER_CACHE}")
+
+
 def main() -> int:
+    if "--renders" in sys.argv[1:]:
+        record_ci_renders()
+        return 0
     import mitsuba as mi
 
     arrays = {"mitsuba_version": np.array(mi.__version__)}

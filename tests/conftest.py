@@ -1,14 +1,30 @@
-"""Shared test setup: float64 enabled at import (scenes choose their own dtype), and a scene loader."""
+"""Shared test setup: float64 enabled at import (scenes choose their own dtype), a compilation cache for the
+session, and a scene loader."""
 
 from __future__ import annotations
 
+import atexit
 import copy
 import json
+import os
+import shutil
+import tempfile
 from pathlib import Path
 
-import jax
+# JAX's persistent compilation cache in a temporary folder for this run, shared by the xdist workers and the
+# subprocesses the tests start (they inherit the variable): a fit builds its step functions anew each call, and
+# many tests render scenes of the same structure in different processes; their XLA programs are compiled once.
+# (Keys include the XLA flags, so the restricted-ISA reruns compile their own.) The process that made the
+# folder removes it at exit.
+if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
+    _cache = tempfile.mkdtemp(prefix="scatter_jax_test_xla_cache_")
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = _cache
+    atexit.register(shutil.rmtree, _cache, ignore_errors=True)
+
+import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
+jax.config.update("jax_compilation_cache_dir", os.environ["JAX_COMPILATION_CACHE_DIR"])
 
 import jax.numpy as jnp  # noqa: E402
 import pytest  # noqa: E402

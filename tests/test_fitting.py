@@ -222,7 +222,7 @@ def test_bad_inputs():
         fitting.fit(isotropic, np.ones((12, 16, 3)), ("g",))
 
 
-def test_cli_end_to_end_and_bad_targets(tmp_path, target):
+def test_cli_end_to_end_and_bad_targets(tmp_path, target, capsys):
     from scatter_jax import io
 
     scene_file = tmp_path / "scene.json"
@@ -246,6 +246,15 @@ def test_cli_end_to_end_and_bad_targets(tmp_path, target):
     assert (tmp_path / "res.png").exists()
     assert "step" in result.stderr  # progress
 
+    # The bad targets and the resized one in this process (`fitting.cli.main`, the entry point's own code:
+    # exit status, stderr and files as a process would leave them), sparing a JAX start-up for each.
+    from fitting import cli
+
+    def run_here(capsys, *args):
+        with pytest.raises(SystemExit) as exit_:
+            cli.main(["--scene", str(scene_file), *map(str, args)])
+        return exit_.value.code, capsys.readouterr().err
+
     corrupt = tmp_path / "corrupt.exr"
     corrupt.write_bytes(b"\x76\x2f\x31\x01garbage")
     small = tmp_path / "small.exr"
@@ -253,13 +262,14 @@ def test_cli_end_to_end_and_bad_targets(tmp_path, target):
     for target_arg, message in ((tmp_path / "missing.exr", "missing.exr"), (corrupt, "corrupt.exr"),
                                 (small, "differs from the camera's 16x12 (pass --resize")):
         bad_out = tmp_path / "bad.json"
-        result = run("--target", target_arg, "--fit", "beta", "--out", bad_out)
-        assert result.returncode == 2, result.stderr
-        assert len(result.stderr.strip().splitlines()) == 1 and message in result.stderr
+        code, stderr = run_here(capsys, "--target", target_arg, "--fit", "beta", "--out", bad_out)
+        assert code == 2, stderr
+        assert len(stderr.strip().splitlines()) == 1 and message in stderr
         assert not bad_out.exists()
-    result = run("--target", small, "--fit", "beta", "--out", tmp_path / "resized.json", "--resize",
-                 "--max-steps", "2", "--quiet")
-    assert result.returncode == 0, result.stderr
+    code, stderr = run_here(capsys, "--target", small, "--fit", "beta", "--out", tmp_path / "resized.json",
+                            "--resize", "--max-steps", "2", "--quiet")
+    assert code == 0, stderr
+    assert (tmp_path / "resized.json").exists()
 
 
 def test_float32_fit_converges_with_x64_on():

@@ -136,9 +136,11 @@ def check_finite_differences(scene, value, grads, rtol=FD_RTOL, step=1e-6):
         assert abs(numeric - analytic) <= tolerance, (name, analytic, numeric)
 
 
-def check_float32(document, image64, rtol=F32_RTOL):
-    """float32 renders the scene within `rtol` of float64 (per pixel, floored at 1e-6 of the brightest)."""
-    _, _, image32, _ = evaluate(document, jnp.float32)
+def check_float32(document, image64, rtol=F32_RTOL, image32=None):
+    """float32 renders the scene within `rtol` of float64 (per pixel, floored at 1e-6 of the brightest);
+    `image32` if the caller rendered it already."""
+    if image32 is None:
+        _, _, image32, _ = evaluate(document, jnp.float32)
     floor = 1e-6 * float(np.max(image64)) + 1e-30
     error = np.max(np.abs(image32 - image64) / np.maximum(np.abs(image64), floor))
     assert error <= rtol, error
@@ -420,8 +422,8 @@ ORDINARY = {
 def test_float32_matches_float64(kind):
     document = ORDINARY[kind]()
     _, _, image64, grads64 = evaluate(document)
-    check_float32(document, image64)
-    _, _, _, grads32 = evaluate(document, jnp.float32)
+    _, _, image32, grads32 = evaluate(document, jnp.float32)
+    check_float32(document, image64, image32=image32)
     for g32, g64 in zip(grads32, grads64):
         np.testing.assert_allclose(g32, g64, rtol=1e-3, atol=1e-6 * np.max(np.abs(g64)))
 

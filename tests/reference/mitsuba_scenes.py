@@ -22,7 +22,11 @@ Mitsuba is imported only inside the functions, so this module imports without it
 from __future__ import annotations
 
 import copy
+import functools
+import hashlib
+import json
 import math
+import os
 import sys
 from pathlib import Path
 
@@ -30,6 +34,13 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from helpers import relative_rmse as relative_rmse  # noqa: E402  (tests/helpers.py, the one home; re-exported)
+
+# Mitsuba's renders of the CI cases (`ci`-marked tests in tests/reference), cached by
+# benchmarks/make_mitsuba_ci_references.py: live they cost a minute each. Keyed by the SHA-256 of the case
+# (document, spp, seeds, options): a case whose scene changes misses the cache and renders live.
+RENDER_CACHE = Path(__file__).resolve().parents[1] / "data" / "mitsuba_ci_renders.npz"
+# Set to a folder, live renders are also written there (one .npy per case) for that script to pack.
+RECORD_ENV = "SCATTER_JAX_RECORD_MITSUBA"
 
 # Points of a tabphase table: linear interpolation of a g = 0.7 Cornette–Shanks lobe on this grid is
 # accurate to ~1e-5 relative (the lobe's width in cos θ is ~(1 − g)²/g ≈ 0.13).
@@ -196,16 +207,46 @@ def emitter_dict(light, box_min, box_max):
     raise ValueError(f"light kind {kind!r}")
 
 
-def render_mitsuba(doc, spp, seeds=(0, 1), **scene_options):
-    """Mitsuba's image of `doc` (H, W, 3), the mean of renders with `spp // len(seeds)` samples per pixel
-    each, and its relative noise: the expected relative RMSE of that mean about its expectation, estimated
-    from the spread of the renders (for two, ‖a − b‖/2 relative to the mean image)."""
+def render_key(doc, spp, seeds, scene_options) -> str:
+    """The cache key of a case: the SHA-256 of its document, spp, seeds and Mitsuba scene options."""
+    text = json.dumps({"doc": doc, "spp": int(spp), "seeds": [int(s) for s in seeds], "options": scene_options},
+                      sort_keys=True, default=float)
+    return hashlib.sha256(text.encode()).hexdigest()[:24]
+
+
+@functools.cache
+def _cached_renders() -> dict:
+    if not RENDER_CACHE.exists():
+        return {}
+    with np.load(RENDER_CACHE) as data:
+        return {key: data[key] for key in data.files}
+
+
+def mitsuba_renders(doc, spp, seeds=(0, 1), **scene_options):
+    """Mitsuba's independent renders of `doc`, one per seed with `spp // len(seeds)` samples per pixel each:
+    (n, H, W, 3), from `RENDER_CACHE` where the case is there, else rendered (and recorded under
+    `$SCATTER_JAX_RECORD_MITSUBA` if set)."""
+    key = render_key(doc, spp, seeds, scene_options)
+    record = os.environ.get(RECORD_ENV)
+    cached = None if record else _cached_renders().get(key)  # recording renders every case anew
+    if cached is not None:
+        return np.asarray(cached, float)
     import mitsuba as mi
 
     mi.set_variant("scalar_rgb")
     scene = mi.load_dict(mitsuba_scene_dict(doc, spp=spp, **scene_options))
     each = max(1, spp // len(seeds))
     images = np.stack([np.asarray(mi.render(scene, seed=seed, spp=each), float) for seed in seeds])
+    if record:
+        np.save(Path(record) / f"{key}.npy", images.astype(np.float32))
+    return images
+
+
+def render_mitsuba(doc, spp, seeds=(0, 1), **scene_options):
+    """Mitsuba's image of `doc` (H, W, 3), the mean of renders with `spp // len(seeds)` samples per pixel
+    each (`mitsuba_renders`), and its relative noise: the expected relative RMSE of that mean about its
+    expectation, estimated from the spread of the renders (for two, ‖a − b‖/2 relative to the mean image)."""
+    images = mitsuba_renders(doc, spp, seeds, **scene_options)
     mean = images.mean(axis=0)
     n = len(images)
     # Var(mean) = Var(one)/n; the sample variance over the n renders estimates Var(one).

@@ -47,7 +47,7 @@ mi = require_mitsuba()  # skips the module where mitsuba or its scalar_rgb varia
 
 import scatter_jax  # noqa: E402
 
-from .mitsuba_scenes import box_fog_doc, mean_difference, mitsuba_scene_dict, relative_rmse  # noqa: E402
+from .mitsuba_scenes import box_fog_doc, mean_difference, mitsuba_renders, relative_rmse  # noqa: E402
 
 pytestmark = [pytest.mark.reference]
 
@@ -89,9 +89,9 @@ CASES = [
 
 
 def render_mitsuba_renders(doc, spp, seeds=SEEDS):
-    """`seeds` independent Mitsuba renders of `doc` with spp // seeds samples per pixel each: (n, H, W, 3)."""
-    scene = mi.load_dict(mitsuba_scene_dict(doc, spp=spp))
-    return np.stack([np.asarray(mi.render(scene, seed=seed, spp=spp // seeds), float) for seed in range(seeds)])
+    """`seeds` independent Mitsuba renders of `doc` with spp // seeds samples per pixel each: (n, H, W, 3)
+    (cached for the CI cases: `mitsuba_scenes.mitsuba_renders`)."""
+    return mitsuba_renders(doc, spp, tuple(range(seeds)))
 
 
 def without_brightest(reference):
