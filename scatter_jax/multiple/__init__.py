@@ -26,11 +26,14 @@ from ._lut import mean_cosine as mean_cosine
 from ._lut import trilinear_centres as trilinear_centres
 from ._lut import voxel_centres as voxel_centres
 from ._methods import MAX_RESOLVED_ORDERS as MAX_RESOLVED_ORDERS
+from ._methods import describe as describe
+from ._methods import exceeds_cap as exceeds_cap
 from ._methods import lut_sources as lut_sources
 from ._methods import order_ratio as order_ratio
 from ._methods import orders_for_ratio as orders_for_ratio
 from ._methods import prepare_multiple as prepare_multiple
 from ._methods import resolve_orders as resolve_orders
+from ._methods import resolve_orders_over as resolve_orders_over
 from ._methods import unserved_lights as unserved_lights
 from ._segmented import CACHED_PAIR_TERMS as CACHED_PAIR_TERMS
 from ._segmented import COLUMN_POINTS as COLUMN_POINTS

@@ -9,7 +9,9 @@ constants of the march) and answers one question per march sample, `source(posit
 (all of a ray's samples at once: `ray_source`); a method may add a per-ray part after the march for the whole
 frame (`frame_correction`, called by the render with every view ray).
 Which method serves which medium, its grid and its number of orders are static: they are decided when the scene
-is loaded, so a fit or an MCMC run that varies β, g, ρ compiles once.
+is loaded, from its values, and a fit or an MCMC run decides them again for the whole range of β, g, ρ it may
+visit (`resolve_orders_over`), so that it compiles once and its orders hold wherever it goes. `describe`
+names the choices for the render's metadata.
 
 - `"segmented"`: the paper's sec. III.B, voxels of averaged density gathering order v − 1 from their neighbours
   (`multiple_segmented`); also, on a box around each one's reach, the point and spot lights in a height fog.
@@ -34,6 +36,8 @@ from scatter_jax.multiple._source import (
     MultipleOptions,
     MultipleSource,
     SumOfSources,
+    medium_orders,
+    region_orders,
     unresolved_orders,
 )
 
@@ -126,13 +130,53 @@ def _box_ratio(medium, rho, size) -> float:
 def orders_for_ratio(q: float, tolerance: float) -> int:
     """The highest order V such that order V + 1 adds less than `tolerance` of orders 1..V together, when
     each order is q times the one before: the smallest V with q^V / Σ_{v<V} q^v < tolerance (1: single
-    scattering suffices)."""
+    scattering suffices); `MAX_RESOLVED_ORDERS` where even that many do not reach it (`exceeds_cap`)."""
     total = 0.0
     for v in range(1, MAX_RESOLVED_ORDERS + 1):
         total += q ** (v - 1)
         if q ** v < tolerance * total:
             return v
     return MAX_RESOLVED_ORDERS
+
+
+def exceeds_cap(q: float, tolerance: float) -> bool:
+    """Whether a medium of order ratio q needs more than `MAX_RESOLVED_ORDERS` orders for `tolerance`: the
+    cap binds and `orders_for_ratio` returns it short (the geometric tail, `render.multiple.tail`, then adds
+    the rest as a series)."""
+    total = sum(q ** (v - 1) for v in range(1, MAX_RESOLVED_ORDERS + 1))
+    return not q ** MAX_RESOLVED_ORDERS < tolerance * total
+
+
+_TRACED = (jax.errors.ConcretizationTypeError, jax.errors.TracerArrayConversionError)
+
+
+def _medium_orders(options, medium) -> tuple[int, bool]:
+    """(orders, whether the cap bound) of one medium (see `resolve_orders`)."""
+    if options.orders > 0:
+        return options.orders, False
+    try:
+        q = order_ratio(medium)
+    except _TRACED:  # under a trace
+        return (DEFAULT_TRACED_ORDERS if medium.is_bounded else options.orders), False
+    if q is None:
+        return options.orders, False
+    return orders_for_ratio(q, options.tolerance), exceeds_cap(q, options.tolerance)
+
+
+def _region_orders(options, medium, light, geometry) -> tuple[int, bool]:
+    """(orders, whether the cap bound) of the region of a height fog lit by a positional light."""
+    if options.method != "segmented" or not serves_region(medium, light):
+        return 1, False
+    try:
+        region = FogRegion(medium, *region_box(medium, light, geometry))
+        q = order_ratio(region)
+    except _TRACED:
+        return unresolved_orders(options), False
+    if q <= 0.0:
+        return 1, False  # the reach lies outside the fog
+    if options.orders > 0:
+        return options.orders, False
+    return orders_for_ratio(q, options.tolerance), exceeds_cap(q, options.tolerance)
 
 
 def resolve_orders(options: MultipleOptions, media, lights=(), geometry=()) -> MultipleOptions:
@@ -143,45 +187,75 @@ def resolve_orders(options: MultipleOptions, media, lights=(), geometry=()) -> M
     a height fog (from `lights` and the ground in `geometry`, which bound the region).
 
     Called when the scene is loaded (`scene.parse_scene`, `scene.with_render_options`), from the media's
-    values then: the result is static, so a fit or an MCMC run that varies β, g, ρ never recompiles — and a
-    fit that moves β or ρ far (a much thicker or thinner fog) may leave the resolved orders stale (too few or
-    more than needed); reload the scene, or set `render.multiple.orders`, to choose again.
+    values then: the result is static, so a render that varies β, g, ρ never recompiles. A fit or an MCMC
+    run chooses them again for the whole range it may visit (`resolve_orders_over`, called by
+    `fitting.fit_views` and `fitting.uncertainty.LogPosterior` with the media at the corners of their box),
+    so that it neither recompiles nor leaves them stale when β or ρ moves far from the scene's values.
     """
-    resolved = []
-    for medium in media:
-        if options.orders > 0:
-            resolved.append(options.orders)
-            continue
-        try:
-            q = order_ratio(medium)
-        except (jax.errors.ConcretizationTypeError, jax.errors.TracerArrayConversionError):  # under a trace
-            q = None
-            if medium.is_bounded:
-                resolved.append(DEFAULT_TRACED_ORDERS)
-                continue
-        resolved.append(options.orders if q is None else orders_for_ratio(q, options.tolerance))
-    return dataclasses.replace(options, resolved=tuple(resolved),
-                               resolved_regions=_resolve_regions(options, media, lights, geometry))
+    resolved, _ = resolve_orders_over(options, [media], lights, geometry)
+    return resolved
 
 
-def _resolve_regions(options, media, lights, geometry) -> tuple:
-    """`resolved_regions` (see `MultipleOptions`): per medium and light, the orders of its region."""
-    table = []
-    for medium in media:
-        row = []
-        for light in lights:
-            if options.method != "segmented" or not serves_region(medium, light):
-                row.append(1)
-                continue
-            try:
-                region = FogRegion(medium, *region_box(medium, light, geometry))
-                q = order_ratio(region)
-            except (jax.errors.ConcretizationTypeError, jax.errors.TracerArrayConversionError):
-                row.append(unresolved_orders(options))
-                continue
-            if q <= 0.0:
-                row.append(1)  # the reach lies outside the fog
-            else:
-                row.append(options.orders if options.orders > 0 else orders_for_ratio(q, options.tolerance))
-        table.append(tuple(row))
-    return tuple(table)
+def resolve_orders_over(options: MultipleOptions, candidates, lights=(), geometry=()) \
+        -> tuple[MultipleOptions, list[tuple[str, int]]]:
+    """`resolve_orders` for a range of values: `candidates` is a list of media tuples (the same media, in the
+    scene's order, at several values of their parameters, e.g. the corners of a fit's box); each medium (and
+    region) gets the most orders any candidate needs. Returns the options and, where the cap
+    (`MAX_RESOLVED_ORDERS`) binds, (what — `media[i]` or `media[i] lit by lights[k]` —, the index of the
+    first candidate that needs more), for the caller to say so."""
+    candidates = list(candidates)
+    resolved, regions, capped = None, None, []
+    for c, media in enumerate(candidates):
+        mediums = [_medium_orders(options, medium) for medium in media]
+        table = [[_region_orders(options, medium, light, geometry) for light in lights] for medium in media]
+        orders = [o for o, _ in mediums]
+        region_table = [[o for o, _ in row] for row in table]
+        for i, (_, cap) in enumerate(mediums):
+            if cap and not any(what == f"media[{i}]" for what, _ in capped):
+                capped.append((f"media[{i}]", c))
+        for i, row in enumerate(table):
+            for k, (_, cap) in enumerate(row):
+                what = f"media[{i}] lit by lights[{k}]"
+                if cap and not any(w == what for w, _ in capped):
+                    capped.append((what, c))
+        if resolved is None:
+            resolved, regions = orders, region_table
+        else:
+            resolved = [max(a, b) for a, b in zip(resolved, orders)]
+            regions = [[max(a, b) for a, b in zip(r0, r1)] for r0, r1 in zip(regions, region_table)]
+    return (dataclasses.replace(options, resolved=tuple(resolved or ()),
+                                resolved_regions=tuple(tuple(row) for row in (regions or ()))), capped)
+
+
+def describe(options, media, lights=()) -> dict:
+    """What the render computes, for its metadata (the EXR header, RESULT.json, `scatter_jax.render_metadata`):
+    `scattering`; under multiple scattering also `method`, `orders` per medium (the highest order built: 1 is
+    none, single scattering only; "series" where the table's geometric series 1/(1 − f_ms) sums all orders,
+    the altitude table's and the "lut" voxel table's), `region_orders` per medium and light (segmented: a
+    positional light's region in a height fog; 1 where none is built), `tail`, `tolerance` and the table
+    sizes: `grid` (voxels per axis, segmented and voxel table), `neighbours`, `directions` (the lut method's
+    sphere integrals) and `altitude_table` ([altitudes, cos sun zeniths], where a layered medium takes it)."""
+    if options.scattering != "multiple":
+        return {"scattering": options.scattering}
+    m = options.multiple
+    orders = []
+    for index, medium in enumerate(media):
+        if medium.is_bounded:
+            built = medium_orders(m, index)
+            if m.method == "lut" and built != 1:
+                built = "series" if m.orders != 2 else 2
+        elif medium.is_layered:
+            built = 1 if m.orders == 1 else ("series" if m.orders != 2 else 2)
+        else:
+            built = 1
+        orders.append(built)
+    if m.orders == 1:
+        orders = [1] * len(media)
+    regions = [[region_orders(m, i, k) if m.method == "segmented" and serves_region(medium, light) else 1
+                for k, light in enumerate(lights)] for i, medium in enumerate(media)]
+    out = {"scattering": "multiple", "method": m.method, "orders": orders, "region_orders": regions,
+           "tail": m.tail, "tolerance": m.tolerance, "grid": m.grid, "neighbours": m.neighbours,
+           "directions": m.directions}
+    if any(medium.is_layered for medium in media) and m.orders != 1:
+        out["altitude_table"] = [multiple_lut.LUT_ALTITUDES, multiple_lut.LUT_COS_ZENITHS]
+    return out
