@@ -9,6 +9,7 @@ from scatter_jax.integrate._pathtrace import pathtrace as pathtrace
 from scatter_jax.pipeline._batch import render_batch as render_batch
 from scatter_jax.pipeline._render import render as render
 from scatter_jax.pipeline._render import render_layers as render_layers
+from scatter_jax.pipeline._render import render_metadata as render_metadata
 from scatter_jax.pipeline._render import trace_count as trace_count
 from scatter_jax.scene._parse import Scene as Scene
 from scatter_jax.scene._parse import load_scene as load_scene

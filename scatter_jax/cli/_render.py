@@ -87,13 +87,13 @@ def run(argv=None) -> int:
         return 0
 
     from scatter_jax import __version__, io
-    from scatter_jax.pipeline._render import render_layers
+    from scatter_jax.pipeline._render import exr_attributes, render_layers, render_metadata
 
     if default_output_dir is not None:
         os.makedirs(default_output_dir, exist_ok=True)  # only once the scene is known to be good
     if hours is not None:
         header = {"scatter_jax_version": __version__, "scene_file": str(args.scene),
-                  "radiance_units": "W m^-2 sr^-1 per channel (linear)"}
+                  "radiance_units": "W m^-2 sr^-1 per channel (linear)", **exr_attributes(render_metadata(scene))}
         return _time_cli.run_sequence(args, scene, hours, header)
     start = time.perf_counter()
     layers = render_layers(scene)
@@ -102,7 +102,8 @@ def run(argv=None) -> int:
     header = {"scatter_jax_version": __version__, "scene_sha256": scene.sha256,
               "scene_file": str(args.scene), "radiance_units": "W m^-2 sr^-1 per channel (linear)",
               "transmittance": "view-ray transmittance, mean over channels (channel A)",
-              "depth_units": "m (channel Z; inf where the ray leaves the scene)"}
+              "depth_units": "m (channel Z; inf where the ray leaves the scene)",
+              **exr_attributes(render_metadata(scene))}
     io.write_exr(args.output, layers["radiance"], layers["transmittance"], layers["depth"], header)
     written = [args.output]
     if args.png:

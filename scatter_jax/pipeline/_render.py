@@ -17,7 +17,7 @@ import jax.numpy as jnp
 from scatter_jax.integrate._march import MAX_RAY_LENGTH_M, march_ray
 from scatter_jax.lights._shadow_maps import build_shadow_maps
 from scatter_jax.media._grid_fog import attach_lights
-from scatter_jax.multiple._methods import prepare_multiple
+from scatter_jax.multiple._methods import describe, prepare_multiple
 from scatter_jax.post import _noise as noise
 from scatter_jax.post._blur import bilateral_blur, light_guide
 from scatter_jax.scene._parse import Scene, with_render_options
@@ -130,3 +130,23 @@ def render_layers(scene: Scene, **render_options) -> dict:
 def render(scene: Scene, **render_options) -> jax.Array:
     """Linear radiance (H, W, 3) of a scene; keyword arguments override `render.*` keys."""
     return render_layers(scene, **render_options)["radiance"]
+
+
+def render_metadata(scene: Scene, **render_options) -> dict:
+    """What `render_layers(scene, **render_options)` computes beyond its arrays: `scattering` ("single" or
+    "multiple") and, under multiple scattering, the `method`, the `orders` built per medium, the regions'
+    `region_orders`, and the table sizes (`grid`, `directions`, ...; `multiple.describe`). Plain Python
+    values (JSON-ready); `scatter-render` writes them in the EXR header (`exr_attributes`), `scatter-fit` in
+    RESULT.json. Kept apart from `render_layers`, whose result holds arrays only (it may be jitted,
+    differentiated, vmapped)."""
+    scene = with_render_options(scene, **render_options)
+    return describe(scene.options, scene.media, scene.lights)
+
+
+def exr_attributes(metadata: dict) -> dict:
+    """`render_metadata` as EXR string attributes: `scattering`, and `multiple_<key>` for the rest (lists
+    as JSON)."""
+    import json
+
+    return {("scattering" if key == "scattering" else f"multiple_{key}"):
+            value if isinstance(value, str) else json.dumps(value) for key, value in metadata.items()}
