@@ -238,6 +238,7 @@ def study(argv, stop):
         "samples": scene.options.samples, "devices": len(log_posterior.devices),
         "log_prob_evaluations": outcome.evaluations, "log_prob_per_s": rate,
         "compilations": log_posterior.traces, "chain_time_s": outcome.time_s,
+        "render": log_posterior.render_metadata,
         "time_s": time.perf_counter() - began,
     })
     if bundled:

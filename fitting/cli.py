@@ -3,9 +3,13 @@
     scatter-fit --scene SCENE.json --target TARGET.exr|TARGET.png|hosek:turbidity=T,albedo=A
                 --fit beta,g --out RESULT.json [--init beta=1e-2,g=0.2] [--solver lm|gauss-newton|bfgs|lbfgsb]
                 [--exposure fixed|free|rgb] [--mask MASK.png] [--max-steps N] [--residual-png R.png]
+                [--range beta=1e-3:1e-1,...]
 
 `--scene`/`--target` pairs may repeat (a joint fit of several views sharing the parameters). Bad input prints
 one line on stderr naming the file or key and exits with status 2; RESULT.json is written atomically.
+Under multiple scattering the orders are chosen for the range the fit may visit (`--range`; default g's phase
+range and 10× either side of the start for β, ρ: `fitting.structure`), and RESULT.json records them with the
+method and table sizes (`scattering`, `method`, `orders`, `region_orders`, `tables`, `orders_range`).
 """
 
 from __future__ import annotations
@@ -33,6 +37,9 @@ def _parser():
     p.add_argument("--space", default="linear", choices=("linear", "log"))
     p.add_argument("--mask", action="append", default=[], help="mask image per view: fit where it is bright")
     p.add_argument("--max-steps", type=int, default=100)
+    p.add_argument("--range", default="", dest="ranges",
+                   help="values the fit may visit, e.g. beta=1e-3:0.1 (multiple scattering's orders are chosen "
+                        "for them; default 10x either side of the start)")
     p.add_argument("--resize", action="store_true", help="resample targets to the camera's size")
     p.add_argument("--residual-png", help="write the (render − target) luminance residual of view 1")
     p.add_argument("--float64", action="store_true")
@@ -50,6 +57,20 @@ def _parse_init(text):
             raise SceneError(f"--init {item}: expected NAME=NUMBER") from None
         if not sep:
             raise SceneError(f"--init {item}: expected NAME=NUMBER")
+    return out
+
+
+def _parse_ranges(text):
+    out = {}
+    for item in filter(None, (s.strip() for s in text.split(","))):
+        key, sep, value = item.partition("=")
+        lo, colon, hi = value.partition(":")
+        try:
+            out[key.strip()] = (float(lo), float(hi))
+        except ValueError:
+            raise SceneError(f"--range {item}: expected NAME=LO:HI") from None
+        if not sep or not colon:
+            raise SceneError(f"--range {item}: expected NAME=LO:HI")
     return out
 
 
@@ -109,6 +130,7 @@ def run(argv=None) -> int:
         raise SceneError(f"{args.out}: expected a .json file name")
     free = tuple(filter(None, (s.strip() for s in args.fit.split(","))))
     init = _parse_init(args.init)
+    ranges = _parse_ranges(args.ranges)
 
     import jax
     import jax.numpy as jnp
@@ -128,14 +150,13 @@ def run(argv=None) -> int:
         weights = _load_mask(args.mask[i], scene, args.resize) if args.mask else None
         views.append(View(scene, target, weights))
 
-    def progress(step, loss, values):
-        if not args.quiet:
-            shown = ", ".join(f"{k}={v:.6g}" for k, v in values.items())
-            print(f"step {step:3d}  loss {loss:.6e}  {shown}", file=sys.stderr, flush=True)
+    def progress(step, loss, values):  # not with --quiet: the loss it prints would compile once more
+        shown = ", ".join(f"{k}={v:.6g}" for k, v in values.items())
+        print(f"step {step:3d}  loss {loss:.6e}  {shown}", file=sys.stderr, flush=True)
 
     start = time.perf_counter()
     result = fit_views(views, free, init=init, solver=args.solver, exposure=args.exposure, space=args.space,
-                       max_steps=args.max_steps, progress=progress)
+                       max_steps=args.max_steps, ranges=ranges, progress=None if args.quiet else progress)
     document = result.to_json()
     document.update(time_s=time.perf_counter() - start, version=sj.__version__,
                     scene_sha256=views[0].scene.sha256, scenes=args.scene, targets=args.target,

@@ -29,6 +29,7 @@ import scatter_jax as sj
 from scatter_jax.schema._schema import SceneError
 
 from . import params as P
+from . import structure
 from .residuals import SPACES, residuals
 from .solvers import SOLVERS, solve
 
@@ -62,6 +63,17 @@ class FitResult:
     identifiable: bool = True
     degeneracy: str | None = None
     relative_rmse: list = field(default_factory=list)
+    # What the render computed (`scatter_jax.render_metadata` of the first view): "single" or "multiple"
+    # scattering, the method, the orders built per medium (and per light's region), the table sizes.
+    scattering: str = "single"
+    method: str | None = None
+    orders: list | None = None
+    region_orders: list | None = None
+    tables: dict | None = None
+    # The box ({name: [lo, hi]}) the render's structure was chosen for (`structure`; None: it does not
+    # depend on values), and every view's metadata where there are several.
+    orders_range: dict | None = None
+    views_render: list | None = None
 
     def to_json(self) -> dict:
         return dataclasses.asdict(self)
@@ -103,12 +115,14 @@ def _unit_jacobian_diagonal(parameters, values):
 
 def fit_views(views: list[View], free=("beta", "g"), *, init: dict | None = None, solver: str = "lm",
               exposure: str = "fixed", space: str = "linear", max_steps: int = 100, rtol: float = 1e-6,
-              progress=None) -> FitResult:
+              ranges: dict | None = None, progress=None) -> FitResult:
     """Fit the parameters named in `free` (shared by all views) so each view's render matches its target.
 
     **Arguments:** `views`; `free`: names (see `params.py`); `init`: starting values by name (default: the
     first scene's); `solver`: lm | gauss-newton | bfgs | lbfgsb; `exposure`: fixed | free | rgb; `space`:
-    linear | log radiance; `progress(step, loss, values)` is called after each step.
+    linear | log radiance; `ranges`: {name: (lo, hi)}, the values the fit may visit, for which a multiple-
+    scattering render's orders are chosen (`structure`; default: g's phase range, and 10× either side of the
+    start for β, ρ, absorption, with a warning); `progress(step, loss, values)` is called after each step.
     **Returns:** a `FitResult`.
     """
     if solver not in SOLVERS:
@@ -119,7 +133,6 @@ def fit_views(views: list[View], free=("beta", "g"), *, init: dict | None = None
         raise SceneError(f"space: {space!r} is not 'linear' or 'log'")
     if not free:
         raise SceneError("fit: name at least one parameter")
-    prepared = [_prepare_view(v, space) for v in views]
     per_view = [P.resolve(v.scene, free) for v in views]
     parameters = per_view[0]
     init = dict(init or {})
@@ -130,6 +143,14 @@ def fit_views(views: list[View], free=("beta", "g"), *, init: dict | None = None
     P.check_start(parameters, start)
     colours = [P.colours(v.scene, ps) for v, ps in zip(views, per_view)]
     _warn_differing_views(views, per_view, colours, init)
+    # The orders of multiple scattering are static: chosen here for the whole box the fit may visit (not
+    # the scene file's values), so that the fit compiles once and a thin start does not freeze them at 1.
+    box, assumed = structure.fit_range(parameters, start, ranges)
+    views = [dataclasses.replace(v, scene=structure.for_range(v.scene, ps, box, colour))
+             for v, ps, colour in zip(views, per_view, colours)]
+    if any(structure.needs_range(v.scene) for v in views):
+        structure.warn_assumed(assumed, box, parameters)
+    prepared = [_prepare_view(v, space) for v in views]
     n_exposure = {"fixed": 0, "free": 1, "rgb": 3}[exposure]
     dtype = prepared[0][1].dtype
     u0 = jnp.concatenate([jnp.asarray([p.to_unbounded(v) for p, v in zip(parameters, start)], dtype),
@@ -197,11 +218,20 @@ def fit_views(views: list[View], free=("beta", "g"), *, init: dict | None = None
         mask = np.asarray(weights) > 0
         rmses.append(float(np.sqrt(np.mean((np.asarray(image)[mask] - np.asarray(target)[mask]) ** 2))
                            / np.sqrt(np.mean(np.asarray(target)[mask] ** 2))))
+    structure.check_result(parameters, values, box, views[0].scene)
+    rendered = [structure.metadata(v.scene) for v in views]
+    first = rendered[0]
+    tables = {k: first[k] for k in ("grid", "neighbours", "directions", "altitude_table") if k in first}
     return FitResult(params=reported, std=reported_std, correlation=correlation, names=names,
                      loss=loss, steps=outcome.steps, converged=outcome.converged, message=outcome.message,
                      time_s=elapsed, exposure=[float(x) for x in exposure_values] or None,
                      condition_number=condition, identifiable=degeneracy is None or condition <
-                     DEGENERATE_CONDITION, degeneracy=degeneracy, relative_rmse=rmses)
+                     DEGENERATE_CONDITION, degeneracy=degeneracy, relative_rmse=rmses,
+                     scattering=first["scattering"], method=first.get("method"), orders=first.get("orders"),
+                     region_orders=first.get("region_orders"), tables=tables or None,
+                     orders_range=({p.name: [lo, hi] for p, (lo, hi) in zip(parameters, box)}
+                                   if any(structure.needs_range(v.scene) for v in views) else None),
+                     views_render=rendered if len(rendered) > 1 else None)
 
 
 def _warn_differing_views(views, per_view, colours, init):

@@ -14,6 +14,8 @@ the render is 0 there whatever θ is). The log-prior is a sum of independent pri
 log-uniform for a coefficient (β, absorption) over a factor of 1000 either side of the scene's value,
 uniform for ρ on (0, 10·ρ₀] and for g on its phase's range; `Uniform`, `LogUniform` or a (truncated)
 `Normal` may replace any. Outside the prior box the log-posterior is −inf and no render is used for it.
+Under multiple scattering the orders are chosen for the whole prior box (`structure.for_range`, a warning
+where it needs more than the cap); `render_metadata` says what the render computes.
 
 `LogPosterior` evaluates a batch of walkers (n, P) → (n,) in one jitted, vmapped call, for emcee's
 `vectorize=True`. It compiles for one batch size (`batch`, by default the size of its first call;
@@ -45,6 +47,7 @@ import scatter_jax as sj
 from scatter_jax.schema._schema import SceneError
 
 from . import params as P
+from . import structure
 
 NOISE_KINDS = ("absolute", "relative")
 RELATIVE_TO = ("model", "target")
@@ -223,6 +226,12 @@ class LogPosterior:
         # A point inside every prior's support, rendered in place of walkers outside it (and as padding).
         self.reference = np.clip(self.start, self.lower, self.upper)
         self._colours = P.colours(self.scene, self.parameters)
+        # Multiple scattering's orders (static) chosen for the whole prior box, not the scene's values: the
+        # chain compiles once and has the orders it needs wherever it walks (`structure`).
+        self.orders_range = [structure.prior_range(pr) for pr in self.priors]
+        self.scene = structure.for_range(self.scene, self.parameters, self.orders_range, self._colours,
+                                         what="prior")
+        self.render_metadata = structure.metadata(self.scene)
         self._target = jnp.asarray(self.target_np, self.dtype)
         self._mask = jnp.asarray(self.mask_np, self.dtype)
         if noise.kind == "absolute" or not noise.depends_on_model:

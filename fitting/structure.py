@@ -1,0 +1,144 @@
+r"""The render's structure for a fit or an MCMC run: chosen once for the whole range of values it may visit.
+
+Under `render.scattering: "multiple"` with `render.multiple.orders: 0`, how many orders of scattering are
+built (per medium, and per positional light's region of a height fog) is a static choice
+(`multiple.resolve_orders`): a new number recompiles the render. The scene file's values choose it when the
+scene is loaded; a fit that starts in a thin fog (orders 1: single scattering) would stay single-scattering
+wherever β goes. So a fit (`fit.fit_views`) and a log-posterior (`uncertainty.LogPosterior`) choose it again
+from the media at the most demanding point of their box: each medium gets the most orders that any corner
+of the box needs (`multiple.resolve_orders_over`): the upper β and ρ and the lower absorption (the order
+ratio q = β'ρℓ / (1 + (β' + a)ρℓ) is monotone in each), with g (whose δ-M forward fraction lowers the scaled
+β') at its bounds, 0 and seven points between. The
+render then compiles once for the range, and a value inside it never has fewer orders than it needs.
+
+The box: a log-posterior's prior support (a `Normal` prior without bounds: mean ± `NORMAL_PRIOR_WIDTH` σ).
+A fit's `ranges` ({name: (lo, hi)}) where given; g's phase range; else, for a positive parameter (β, ρ,
+absorption), `DEFAULT_RANGE_FACTOR` either side of its start, with a warning that the range was assumed.
+Where the orders the box needs exceed `multiple.MAX_RESOLVED_ORDERS`, a warning names the medium and the
+corner; after a fit, a result outside the box it was built for is said too (`check_result`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import math
+import warnings
+
+import numpy as np
+
+from scatter_jax import multiple
+from scatter_jax.pipeline._render import render_metadata
+from scatter_jax.schema._schema import SceneError
+
+from . import params as P
+
+# A fit without a stated range chooses its orders for a positive parameter within this factor of its start.
+DEFAULT_RANGE_FACTOR = 10.0
+# Points of g's range the orders are evaluated at, besides its bounds and 0.
+G_POINTS = 7
+# A Normal prior's box when it has no bounds: its mean ± this many standard deviations.
+NORMAL_PRIOR_WIDTH = 5.0
+
+
+def needs_range(scene) -> bool:
+    """Whether the scene's compiled structure depends on the values of its media: multiple scattering with
+    the orders resolved from them (`render.multiple.orders: 0`)."""
+    return scene.options.scattering == "multiple" and scene.options.multiple.orders == 0
+
+
+def fit_range(parameters, start, ranges=None) -> tuple[list[tuple[float, float]], list[str]]:
+    """The box a fit's structure is chosen for: (lo, hi) per parameter, and the names whose range was
+    assumed (a positive parameter without `ranges`: `DEFAULT_RANGE_FACTOR` either side of its start)."""
+    ranges = dict(ranges or {})
+    unknown = set(ranges) - {p.name for p in parameters}
+    if unknown:
+        raise SceneError(f"ranges: {', '.join(sorted(unknown))} not among the fitted parameters")
+    box, assumed = [], []
+    for p, value in zip(parameters, start):
+        if p.name in ranges:
+            lo, hi = (float(x) for x in ranges[p.name])
+            valid = (p.lo, p.hi) if p.kind == "interval" else (0.0, math.inf)
+            if not (valid[0] <= lo < hi <= valid[1]) or not math.isfinite(hi):
+                raise SceneError(f"ranges: {p.name} [{lo:g}, {hi:g}] is not a finite range inside "
+                                 f"[{valid[0]:g}, {valid[1]:g}]")
+            if not lo <= value <= hi:
+                raise SceneError(f"ranges: {p.name} starts at {value:g}, outside its range [{lo:g}, {hi:g}]")
+            box.append((lo, hi))
+        elif p.kind == "interval":
+            box.append((p.lo, p.hi))
+        else:
+            box.append((value / DEFAULT_RANGE_FACTOR, value * DEFAULT_RANGE_FACTOR))
+            assumed.append(p.name)
+    return box, assumed
+
+
+def prior_range(prior) -> tuple[float, float]:
+    """The box of a prior (`uncertainty.Uniform`, `LogUniform`, `Normal`): its support, a Normal's cut at
+    mean ± `NORMAL_PRIOR_WIDTH` σ where it is unbounded."""
+    lo, hi = float(prior.lo), float(prior.hi)
+    if hasattr(prior, "std"):
+        lo = max(lo, prior.mean - NORMAL_PRIOR_WIDTH * prior.std)
+        hi = min(hi, prior.mean + NORMAL_PRIOR_WIDTH * prior.std)
+    return lo, hi
+
+
+def _candidates(parameter, lo, hi) -> list[float]:
+    """The values of one parameter at which the orders are evaluated: a positive one's upper bound (the
+    lower for an absorption); g's bounds, 0 and `G_POINTS`
+    between (the δ-M scaled thickness is largest where the forward fraction is smallest, inside the range)."""
+    if parameter.kind == "interval":
+        values = {lo, hi, *np.linspace(lo, hi, G_POINTS + 2)[1:-1].tolist()}
+        if lo < 0.0 < hi:
+            values.add(0.0)
+        # The sigmoid's bounds themselves are never reached: stay just inside an open range's end.
+        inside = 1e-6 * (parameter.hi - parameter.lo)
+        return sorted(min(max(v, parameter.lo + inside), parameter.hi - inside) for v in values)
+    # q = β'ρℓ / (1 + (β' + a)ρℓ) grows with β and ρ and falls with the absorption a.
+    return [lo] if parameter.path.endswith("absorption") else [hi]
+
+
+def for_range(scene, parameters, box, colour=None, what="fit"):
+    """The scene with its multiple-scattering orders chosen for every value in `box` ((lo, hi) per
+    parameter); a warning where `multiple.MAX_RESOLVED_ORDERS` is too few somewhere in it, naming the medium
+    and the corner. The scene unchanged where its structure does not depend on values (`needs_range`)."""
+    if not needs_range(scene):
+        return scene
+    grids = [_candidates(p, lo, hi) for p, (lo, hi) in zip(parameters, box)]
+    corners = list(itertools.product(*grids))
+    media = [P.set_values(scene, parameters, list(corner), colour).media for corner in corners]
+    options, capped = multiple.resolve_orders_over(scene.options.multiple, media, scene.lights, scene.geometry)
+    for where, c in capped:
+        at = ", ".join(f"{p.name}={v:g}" for p, v in zip(parameters, corners[c]))
+        warnings.warn(f"{what}: {where} needs more than {multiple.MAX_RESOLVED_ORDERS} orders of scattering at "
+                      f"{at} (inside the {what}'s range) for render.multiple.tolerance "
+                      f"{options.tolerance:g}; it gets {multiple.MAX_RESOLVED_ORDERS}"
+                      f"{' and the geometric tail' if options.tail else ''} (narrow the range to stay under)",
+                      stacklevel=3)
+    return dataclasses.replace(scene, options=dataclasses.replace(scene.options, multiple=options))
+
+
+def warn_assumed(assumed, box, parameters, stacklevel=3):
+    """Say which positive parameters' range the orders were chosen for by default."""
+    if not assumed:
+        return
+    shown = ", ".join(f"{p.name} in [{lo:g}, {hi:g}]" for p, (lo, hi) in zip(parameters, box) if p.name in assumed)
+    warnings.warn(f"fit: the multiple-scattering orders are chosen for {shown} ({DEFAULT_RANGE_FACTOR:g}× either "
+                  "side of the start; give ranges={name: (lo, hi)}, or --range NAME=LO:HI, to choose)",
+                  stacklevel=stacklevel)
+
+
+def check_result(parameters, values, box, scene, stacklevel=3):
+    """A warning for each fitted value outside the box the render's structure was chosen for."""
+    if not needs_range(scene):
+        return
+    for p, v, (lo, hi) in zip(parameters, values, box):
+        if not lo <= v <= hi:
+            warnings.warn(f"fit: {p.name} = {v:g} ended outside [{lo:g}, {hi:g}], the range the multiple-"
+                          "scattering orders were chosen for: they may be too few there (refit with a range "
+                          "that holds it)", stacklevel=stacklevel)
+
+
+def metadata(scene) -> dict:
+    """`scatter_jax.render_metadata` of a scene (for RESULT.json)."""
+    return render_metadata(scene)
