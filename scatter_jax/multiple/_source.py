@@ -23,7 +23,8 @@ class MultipleOptions:
 
     `orders`: the highest order of scattering included (2 = single + one more); 0 picks it from the scene's
     optical thickness and albedo when the scene is loaded (stop when the next order adds less than
-    `tolerance` of the radiance so far). `grid`: voxels per axis of the segmented method's grid. `neighbours`:
+    `tolerance` of the radiance so far), and again by a fit or an MCMC run for the range it may visit
+    (`resolve_orders_over`, `fitting.structure`). `grid`: voxels per axis of the segmented method's grid. `neighbours`:
     the paper's M, how many voxels (the nearest first) a voxel gathers from; 0 = all of them.
     `directions`: directions of the LUT method's sphere integrals (Hillaire uses 64). `tail`: add the orders
     beyond the highest as the geometric series of the last two orders' ratio (segmented method; false: the
