@@ -192,10 +192,14 @@ def _write_residual_png(path, view, result, free):
     from scatter_jax import io
 
     from . import params as P
+    from . import structure
 
     parameters = P.resolve(view.scene, free)
     values = [np.mean(result.params[p.name]) for p in parameters]
-    image = np.asarray(sj.render(P.set_values(view.scene, parameters, values)))
+    scene = view.scene
+    if result.orders_range:  # the orders the fit was rendered with, not the scene file's
+        scene = structure.for_range(scene, parameters, [result.orders_range[p.name] for p in parameters])
+    image = np.asarray(sj.render(P.set_values(scene, parameters, values)))
     if result.exposure:
         image = image * np.asarray(result.exposure)
     luminance = lambda x: x @ np.array([0.2126, 0.7152, 0.0722])  # noqa: E731

@@ -2,8 +2,8 @@
 
 from ._batch import render_batch as render_batch
 from ._render import default_chunk_rays as default_chunk_rays
-from ._render import render as render
 from ._render import exr_attributes as exr_attributes
+from ._render import render as render
 from ._render import render_layers as render_layers
 from ._render import render_metadata as render_metadata
 from ._render import trace_count as trace_count
