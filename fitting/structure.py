@@ -6,10 +6,10 @@ built (per medium, and per positional light's region of a height fog) is a stati
 scene is loaded; a fit that starts in a thin fog (orders 1: single scattering) would stay single-scattering
 wherever β goes. So a fit (`fit.fit_views`) and a log-posterior (`uncertainty.LogPosterior`) choose it again
 from the media at the most demanding point of their box: each medium gets the most orders that any corner
-of the box needs (`multiple.resolve_orders_over`): the upper β and ρ and the lower absorption (the order
-ratio q = β'ρℓ / (1 + (β' + a)ρℓ) is monotone in each), with g (whose δ-M forward fraction lowers the scaled
-β') at its bounds, 0 and seven points between. The
-render then compiles once for the range, and a value inside it never has fewer orders than it needs.
+of the box needs (`scatter_jax.parameters.structure_for_range`, `multiple.resolve_orders_over`): the upper β
+and ρ and the lower absorption (the order ratio q = β'ρℓ / (1 + (β' + a)ρℓ) is monotone in each), with g
+(whose δ-M forward fraction lowers the scaled β') at its bounds, 0 and seven points between. The render then
+compiles once for the range, and a value inside it never has fewer orders than it needs.
 
 The box: a log-posterior's prior support (a `Normal` prior without bounds: mean ± `NORMAL_PRIOR_WIDTH` σ).
 A fit's `ranges` ({name: (lo, hi)}) where given; g's phase range; else, for a positive parameter (β, ρ,
@@ -20,12 +20,8 @@ corner; after a fit, a result outside the box it was built for is said too (`che
 
 from __future__ import annotations
 
-import dataclasses
-import itertools
 import math
 import warnings
-
-import numpy as np
 
 from scatter_jax import multiple
 from scatter_jax.pipeline._render import render_metadata
@@ -35,8 +31,6 @@ from . import params as P
 
 # A fit without a stated range chooses its orders for a positive parameter within this factor of its start.
 DEFAULT_RANGE_FACTOR = 10.0
-# Points of g's range the orders are evaluated at, besides its bounds and 0.
-G_POINTS = 7
 # A Normal prior's box when it has no bounds: its mean ± this many standard deviations.
 NORMAL_PRIOR_WIDTH = 5.0
 
@@ -44,7 +38,7 @@ NORMAL_PRIOR_WIDTH = 5.0
 def needs_range(scene) -> bool:
     """Whether the scene's compiled structure depends on the values of its media: multiple scattering with
     the orders resolved from them (`render.multiple.orders: 0`)."""
-    return scene.options.scattering == "multiple" and scene.options.multiple.orders == 0
+    return P.depends_on_values(scene)
 
 
 def fit_range(parameters, start, ranges=None) -> tuple[list[tuple[float, float]], list[str]]:
@@ -83,39 +77,21 @@ def prior_range(prior) -> tuple[float, float]:
     return lo, hi
 
 
-def _candidates(parameter, lo, hi) -> list[float]:
-    """The values of one parameter at which the orders are evaluated: a positive one's upper bound (the
-    lower for an absorption); g's bounds, 0 and `G_POINTS`
-    between (the δ-M scaled thickness is largest where the forward fraction is smallest, inside the range)."""
-    if parameter.kind == "interval":
-        values = {lo, hi, *np.linspace(lo, hi, G_POINTS + 2)[1:-1].tolist()}
-        if lo < 0.0 < hi:
-            values.add(0.0)
-        # The sigmoid's bounds themselves are never reached: stay just inside an open range's end.
-        inside = 1e-6 * (parameter.hi - parameter.lo)
-        return sorted(min(max(v, parameter.lo + inside), parameter.hi - inside) for v in values)
-    # q = β'ρℓ / (1 + (β' + a)ρℓ) grows with β and ρ and falls with the absorption a.
-    return [lo] if parameter.path.endswith("absorption") else [hi]
-
-
 def for_range(scene, parameters, box, colour=None, what="fit"):
     """The scene with its multiple-scattering orders chosen for every value in `box` ((lo, hi) per
-    parameter); a warning where `multiple.MAX_RESOLVED_ORDERS` is too few somewhere in it, naming the medium
-    and the corner. The scene unchanged where its structure does not depend on values (`needs_range`)."""
-    if not needs_range(scene):
-        return scene
-    grids = [_candidates(p, lo, hi) for p, (lo, hi) in zip(parameters, box)]
-    corners = list(itertools.product(*grids))
-    media = [P.set_values(scene, parameters, list(corner), colour).media for corner in corners]
-    options, capped = multiple.resolve_orders_over(scene.options.multiple, media, scene.lights, scene.geometry)
-    for where, c in capped:
-        at = ", ".join(f"{p.name}={v:g}" for p, v in zip(parameters, corners[c]))
+    parameter; `scatter_jax.parameters.structure_for_range`); a warning where `multiple.MAX_RESOLVED_ORDERS`
+    is too few somewhere in it, naming the medium and the point. The scene unchanged where its structure
+    does not depend on values (`needs_range`)."""
+    scene, capped = P.structure_for_range(scene, parameters, box, colour)
+    for where, point in capped:
+        at = ", ".join(f"{name}={v:g}" for name, v in point.items())
+        options = scene.options.multiple
         warnings.warn(f"{what}: {where} needs more than {multiple.MAX_RESOLVED_ORDERS} orders of scattering at "
                       f"{at} (inside the {what}'s range) for render.multiple.tolerance "
                       f"{options.tolerance:g}; it gets {multiple.MAX_RESOLVED_ORDERS}"
                       f"{' and the geometric tail' if options.tail else ''} (narrow the range to stay under)",
                       stacklevel=3)
-    return dataclasses.replace(scene, options=dataclasses.replace(scene.options, multiple=options))
+    return scene
 
 
 def warn_assumed(assumed, box, parameters, stacklevel=3):

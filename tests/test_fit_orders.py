@@ -77,6 +77,22 @@ def test_a_range_that_needs_more_than_the_cap_warns():
     assert narrow.scene.options.multiple.resolved == _resolved(0.02)
 
 
+def test_render_batch_chooses_the_orders_for_its_values(monkeypatch):
+    """A sweep's images share one compiled render: its orders are those its thickest value needs."""
+    from scatter_jax.pipeline import _batch
+
+    seen = []
+
+    def fake_render(scene, **options):  # the structure the batch renders with, without compiling a render
+        seen.append(scene.options.multiple.resolved)
+        return jnp.zeros((4, 6, 3), scene.camera.position.dtype)
+
+    monkeypatch.setattr(_batch, "render", fake_render)
+    thin = scatter_jax.load_scene(_doc(0.0003), jnp.float64)
+    scatter_jax.render_batch(thin, {"beta": np.array([0.0003, 0.003, 0.02])})
+    assert seen == [_resolved(0.02)]
+
+
 def test_thin_start_fit_compiles_once_and_result_json_records_the_orders(tmp_path):
     """scatter-render writes the target (its EXR header names the method and orders); scatter-fit starts at
     0.3× its β, where the scene alone would resolve single scattering (the lut method would build no voxel

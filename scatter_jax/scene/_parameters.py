@@ -14,6 +14,8 @@ A solver works on unbounded numbers u; each parameter maps u to its valid range 
 
 from __future__ import annotations
 
+import dataclasses
+import itertools
 import math
 from dataclasses import dataclass
 from typing import Callable
@@ -23,6 +25,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from scatter_jax import multiple
 from scatter_jax.schema._schema import SceneError, split_key_path
 
 
@@ -144,3 +147,45 @@ def check_start(parameters, values):
             raise SceneError(f"{p.name}: starts at {v:g}, outside the open range ({p.lo:g}, {p.hi:g})")
         if not math.isfinite(v):
             raise SceneError(f"{p.name}: start {v} is not finite")
+
+
+# --- the render's structure over a range of values ----------------------------------------------------------
+
+# Points of g's range at which the orders are evaluated, besides its bounds and 0.
+G_POINTS = 7
+
+
+def depends_on_values(scene) -> bool:
+    """Whether the scene's compiled structure depends on its media's values: multiple scattering with the
+    orders resolved from them (`render.multiple.orders: 0`, `multiple.resolve_orders`)."""
+    return scene.options.scattering == "multiple" and scene.options.multiple.orders == 0
+
+
+def range_candidates(parameter: Parameter, lo: float, hi: float) -> list[float]:
+    """The values of one parameter at which the orders of a range [lo, hi] are evaluated, the most demanding
+    ones: a coefficient's or ρ's upper bound, an absorption's lower (the order ratio q = β'ρℓ / (1 + (β' +
+    a)ρℓ) grows with β and ρ and falls with the absorption a); for g its bounds, 0 and `G_POINTS` between (the
+    δ-M scaled β' = (1 − f)β is largest where the forward fraction f is smallest, inside the range)."""
+    if parameter.kind == "interval":
+        values = {lo, hi, *np.linspace(lo, hi, G_POINTS + 2)[1:-1].tolist()}
+        if lo < 0.0 < hi:
+            values.add(0.0)
+        inside = 1e-6 * (parameter.hi - parameter.lo)  # the open range's ends are never reached
+        return sorted(min(max(v, parameter.lo + inside), parameter.hi - inside) for v in values)
+    return [lo] if parameter.path.endswith("absorption") else [hi]
+
+
+def structure_for_range(scene, parameters, box, colour_of=None):
+    """The scene with its multiple-scattering orders chosen for every value of `box` ((lo, hi) per
+    parameter): each medium (and region) gets the most orders any of the box's most demanding points
+    (`range_candidates`) needs (`multiple.resolve_orders_over`). Returns (scene, capped): `capped` lists
+    (what, {name: value}) where even `multiple.MAX_RESOLVED_ORDERS` orders are too few, for the caller to say
+    so. The scene unchanged (and no `capped`) where its structure does not depend on values."""
+    if not depends_on_values(scene):
+        return scene, []
+    grids = [range_candidates(p, float(lo), float(hi)) for p, (lo, hi) in zip(parameters, box)]
+    corners = list(itertools.product(*grids))
+    media = [set_values(scene, parameters, list(corner), colour_of).media for corner in corners]
+    options, capped = multiple.resolve_orders_over(scene.options.multiple, media, scene.lights, scene.geometry)
+    capped = [(what, {p.name: v for p, v in zip(parameters, corners[c])}) for what, c in capped]
+    return dataclasses.replace(scene, options=dataclasses.replace(scene.options, multiple=options)), capped
