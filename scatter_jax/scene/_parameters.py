@@ -10,6 +10,9 @@ atmosphere's Mie component; scene paths address any medium: `media[1].beta`, `me
 A solver works on unbounded numbers u; each parameter maps u to its valid range smoothly:
 β, absorption, ρ = exp(u) (> 0); g = lo + (hi − lo)·sigmoid(u) inside its phase's range. A coloured
 [r, g, b] coefficient is fitted as one common scale: its value is the mean over channels, its colour kept.
+
+`structure_for_range` chooses a multiple-scattering render's static orders for a whole box of values (a
+fit's range, a prior's support, a sweep's values), so that one compilation serves all of it.
 """
 
 from __future__ import annotations
