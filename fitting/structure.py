@@ -15,7 +15,7 @@ The box: a log-posterior's prior support (a `Normal` prior without bounds: mean 
 A fit's `ranges` ({name: (lo, hi)}) where given; g's phase range; else, for a positive parameter (β, ρ,
 absorption), `DEFAULT_RANGE_FACTOR` either side of its start, with a warning that the range was assumed.
 Where the orders the box needs exceed `multiple.MAX_RESOLVED_ORDERS`, a warning names the medium and the
-corner; after a fit, a result outside the box it was built for is said too (`check_result`).
+corner (and where the scene fixes `render.multiple.orders` below what the box needs, one says so); after a fit, a result outside the box it was built for is said too (`check_result`).
 """
 
 from __future__ import annotations
@@ -82,6 +82,12 @@ def for_range(scene, parameters, box, colour=None, what="fit"):
     parameter; `scatter_jax.parameters.structure_for_range`); a warning where `multiple.MAX_RESOLVED_ORDERS`
     is too few somewhere in it, naming the medium and the point. The scene unchanged where its structure
     does not depend on values (`needs_range`)."""
+    for where, needed, given in P.orders_short_of_range(scene, parameters, box, colour):
+        tail = scene.options.multiple.tail and scene.options.multiple.method == "segmented"
+        warnings.warn(f"{what}: {where} needs {needed} orders of scattering somewhere in the {what}'s range for "
+                      f"render.multiple.tolerance {scene.options.multiple.tolerance:g}; render.multiple.orders "
+                      f"fixes {given}{' and the geometric tail' if tail else ''} (0: chosen for the range)",
+                      stacklevel=3)
     scene, capped = P.structure_for_range(scene, parameters, box, colour)
     for where, point in capped:
         at = ", ".join(f"{name}={v:g}" for name, v in point.items())

@@ -53,7 +53,8 @@ def test_orders_are_chosen_for_the_range_not_the_start():
     assert _resolved(0.02, g=0.0)[0] > _resolved(0.02, g=0.9)[0]
     # Orders the scene gives, or single scattering, do not depend on values: the scene is left as it is.
     given = scatter_jax.load_scene(_doc(0.0003, orders=3), jnp.float64)
-    assert structure.for_range(given, parameters, box[:1]) is given
+    with pytest.warns(UserWarning, match="render.multiple.orders fixes 3"):  # fewer than β = 0.02 needs
+        assert structure.for_range(given, parameters, box[:1]) is given
     with pytest.raises(SceneError, match="starts at 0.0003, outside its range"):
         structure.fit_range(parameters, [0.0003], {"beta": (1e-3, 0.02)})
 
@@ -64,6 +65,11 @@ def test_a_range_that_needs_more_than_the_cap_warns():
     with pytest.warns(UserWarning, match=r"fit: media\[0\] needs more than 32 orders of scattering at beta=10 "):
         capped = structure.for_range(scene, parameters, [(0.001, 10.0)])
     assert capped.options.multiple.resolved == (multiple.MAX_RESOLVED_ORDERS,)
+    # Orders the scene fixes below what the range needs: said, not changed.
+    fixed = scatter_jax.load_scene(_doc(0.01, orders=2), jnp.float64)
+    with pytest.warns(UserWarning, match=r"fit: media\[0\] needs 5 orders of scattering somewhere in the fit's "
+                      r"range .* render.multiple.orders fixes 2 and the geometric tail"):
+        assert structure.for_range(fixed, parameters, [(0.001, 0.02)]) is fixed
     # The default prior of β (a factor 1000 either side) reaches the cap too: the log-posterior says so.
     target = np.zeros((4, 6, 3))
     with pytest.warns(UserWarning, match=r"prior: media\[0\] needs more than 32 orders of scattering at beta=10"):

@@ -186,9 +186,25 @@ def structure_for_range(scene, parameters, box, colour_of=None):
     so. The scene unchanged (and no `capped`) where its structure does not depend on values."""
     if not depends_on_values(scene):
         return scene, []
+    options, capped = _resolve_over_box(scene, scene.options.multiple, parameters, box, colour_of)
+    return dataclasses.replace(scene, options=dataclasses.replace(scene.options, multiple=options)), capped
+
+
+def _resolve_over_box(scene, options, parameters, box, colour_of):
     grids = [range_candidates(p, float(lo), float(hi)) for p, (lo, hi) in zip(parameters, box)]
     corners = list(itertools.product(*grids))
     media = [set_values(scene, parameters, list(corner), colour_of).media for corner in corners]
-    options, capped = multiple.resolve_orders_over(scene.options.multiple, media, scene.lights, scene.geometry)
-    capped = [(what, {p.name: v for p, v in zip(parameters, corners[c])}) for what, c in capped]
-    return dataclasses.replace(scene, options=dataclasses.replace(scene.options, multiple=options)), capped
+    options, capped = multiple.resolve_orders_over(options, media, scene.lights, scene.geometry)
+    return options, [(what, {p.name: v for p, v in zip(parameters, corners[c])}) for what, c in capped]
+
+
+def orders_short_of_range(scene, parameters, box, colour_of=None) -> list[tuple[str, int, int]]:
+    """Where the scene fixes `render.multiple.orders` (> 0), the bounded media for which the box needs more
+    for `render.multiple.tolerance` than it fixes: (what, needed, given)."""
+    if scene.options.scattering != "multiple" or scene.options.multiple.orders <= 0:
+        return []
+    given = scene.options.multiple.orders
+    needed, _ = _resolve_over_box(scene, dataclasses.replace(scene.options.multiple, orders=0), parameters, box,
+                                  colour_of)
+    return [(f"media[{i}]", n, given) for i, (medium, n) in enumerate(zip(scene.media, needed.resolved))
+            if medium.is_bounded and n > given]
