@@ -140,7 +140,7 @@ def run(argv=None) -> int:
     import scatter_jax as sj
     from scatter_jax import io
 
-    from .fit import View, fit_views
+    from .fit import View, backend_compiles, fit_views
 
     dtype = jnp.float64 if args.float64 else jnp.float32
     views = []
@@ -160,7 +160,10 @@ def run(argv=None) -> int:
     document = result.to_json()
     document.update(time_s=time.perf_counter() - start, version=sj.__version__,
                     scene_sha256=views[0].scene.sha256, scenes=args.scene, targets=args.target,
-                    solver=args.solver, exposure_mode=args.exposure)
+                    solver=args.solver, exposure_mode=args.exposure,
+                    # XLA programs this process compiled up to here (0 on a rerun of the same scene shape: the
+                    # persistent compilation cache, `scatter_jax.cli.enable_compilation_cache`)
+                    backend_compiles=backend_compiles())
     text = json.dumps(_json_safe(document), indent=2, allow_nan=False)
     io.atomic_write(args.out, ".json", lambda tmp: open(tmp, "w").write(text + "\n"))
     if args.residual_png:

@@ -60,6 +60,9 @@ class FitResult:
     message: str
     time_s: float
     exposure: list | None = None
+    # Of time_s: XLA's lowering and compilation (`compile_seconds`; tracing not counted), and the rest.
+    compile_s: float = float("nan")
+    solve_s: float = float("nan")
     condition_number: float = float("nan")
     identifiable: bool = True
     degeneracy: str | None = None
@@ -167,6 +170,7 @@ def fit_views(views: list[View], free=("beta", "g"), *, init: dict | None = None
             progress(step, float(_loss(residual_fn, u, args)), dict(zip(free, values)))
 
     began = time.perf_counter()
+    compiled_before = compile_seconds()
     # optimistix builds Levenberg–Marquardt's damping rows from Python floats: with 64-bit JAX on, they come out
     # float64 beside a float32 problem and lineax refuses the mismatch. A float32 fit runs with x64 off.
     precision = jax.enable_x64(False) if dtype == jnp.float32 else contextlib.nullcontext()
@@ -187,6 +191,7 @@ def fit_views(views: list[View], free=("beta", "g"), *, init: dict | None = None
     names = list(free) + [f"exposure[{i}]" for i in range(n_exposure)]
     std, correlation, condition, degeneracy = _uncertainty(jac, residual, n_used, names, views, free)
     elapsed = time.perf_counter() - began
+    compile_s = compile_seconds() - compiled_before
 
     # A coloured coefficient is fitted as one scale times its colour: its value and its 1σ are reported per
     # channel (σ of the scale times each channel's colour), so both have the value's shape and units.
@@ -215,7 +220,7 @@ def fit_views(views: list[View], free=("beta", "g"), *, init: dict | None = None
     tables = {k: first[k] for k in ("grid", "neighbours", "directions", "altitude_table") if k in first}
     return FitResult(params=reported, std=reported_std, correlation=correlation, names=names,
                      loss=loss, steps=outcome.steps, converged=outcome.converged, message=outcome.message,
-                     time_s=elapsed, exposure=[float(x) for x in exposure_values] or None,
+                     time_s=elapsed, compile_s=compile_s, solve_s=elapsed - compile_s, exposure=[float(x) for x in exposure_values] or None,
                      condition_number=condition, identifiable=degeneracy is None or condition <
                      DEGENERATE_CONDITION, degeneracy=degeneracy, relative_rmse=rmses,
                      scattering=first["scattering"], method=first.get("method"), orders=first.get("orders"),
@@ -223,6 +228,39 @@ def fit_views(views: list[View], free=("beta", "g"), *, init: dict | None = None
                      orders_range=({p.name: [lo, hi] for p, (lo, hi) in zip(parameters, box)}
                                    if any(structure.needs_range(v.scene) for v in views) else None),
                      views_render=rendered if len(rendered) > 1 else None)
+
+
+# XLA's lowering and compiling, from jax.monitoring's events, summed over the process (a fit's `compile_s` is
+# the difference across it). Tracing is left out: a nested jit's trace is also inside its caller's.
+_COMPILE_EVENTS = ("/jax/core/compile/jaxpr_to_mlir_module_duration", "/jax/core/compile/backend_compile_duration")
+_compile_total = [0.0]
+_backend_compiles = [0]
+
+
+def _on_duration(event, duration, **_):
+    if event in _COMPILE_EVENTS:
+        _compile_total[0] += duration
+    if event == "/jax/core/compile/backend_compile_duration":  # also sent where the persistent cache hits
+        _backend_compiles[0] += 1
+
+
+def _on_event(event, **_):
+    if event == "/jax/compilation_cache/cache_hits":  # a program read from the cache, not compiled
+        _backend_compiles[0] -= 1
+
+
+jax.monitoring.register_event_duration_secs_listener(_on_duration)
+jax.monitoring.register_event_listener(_on_event)
+
+
+def compile_seconds() -> float:
+    """Seconds this process has spent lowering and compiling XLA programs so far."""
+    return _compile_total[0]
+
+
+def backend_compiles() -> int:
+    """How many XLA programs this process has compiled so far (persistent-cache hits not counted)."""
+    return _backend_compiles[0]
 
 
 class _Residuals(eqx.Module):

@@ -70,11 +70,7 @@ def fit_range(parameters, start, ranges=None) -> tuple[list[tuple[float, float]]
 def prior_range(prior) -> tuple[float, float]:
     """The box of a prior (`uncertainty.Uniform`, `LogUniform`, `Normal`): its support, a Normal's cut at
     mean ± `NORMAL_PRIOR_WIDTH` σ where it is unbounded."""
-    lo, hi = float(prior.lo), float(prior.hi)
-    if hasattr(prior, "std"):
-        lo = max(lo, prior.mean - NORMAL_PRIOR_WIDTH * prior.std)
-        hi = min(hi, prior.mean + NORMAL_PRIOR_WIDTH * prior.std)
-    return lo, hi
+    return prior.support(NORMAL_PRIOR_WIDTH)
 
 
 def for_range(scene, parameters, box, colour=None, what="fit"):

@@ -115,6 +115,10 @@ class Uniform:
         inside = (x >= self.lo) & (x <= self.hi)
         return jnp.where(inside, -math.log(self.hi - self.lo), -jnp.inf)
 
+    def support(self, width=None) -> tuple[float, float]:
+        """[lo, hi]: where a sampler may go (the orders of multiple scattering are chosen for it)."""
+        return float(self.lo), float(self.hi)
+
 
 @dataclass(frozen=True)
 class LogUniform:
@@ -128,6 +132,10 @@ class LogUniform:
         safe = jnp.where(inside, x, self.lo)
         return jnp.where(inside, -jnp.log(safe) - math.log(math.log(self.hi / self.lo)), -jnp.inf)
 
+    def support(self, width=None) -> tuple[float, float]:
+        """[lo, hi] (see `Uniform.support`)."""
+        return float(self.lo), float(self.hi)
+
 
 @dataclass(frozen=True)
 class Normal:
@@ -137,6 +145,10 @@ class Normal:
     std: float
     lo: float = -math.inf
     hi: float = math.inf
+
+    def support(self, width) -> tuple[float, float]:
+        """[lo, hi] cut at mean ± `width` σ where it is unbounded (see `Uniform.support`)."""
+        return max(float(self.lo), self.mean - width * self.std), min(float(self.hi), self.mean + width * self.std)
 
     def _log_mass(self):
         def cdf(x):

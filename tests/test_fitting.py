@@ -3,6 +3,7 @@
 import copy
 import importlib
 import json
+import os
 import subprocess
 import sys
 import warnings
@@ -245,6 +246,7 @@ def test_cli_end_to_end_and_bad_targets(tmp_path, target, capsys):
     assert document["params"]["beta"] == pytest.approx(0.015, rel=1e-4)
     assert (tmp_path / "res.png").exists()
     assert "step" in result.stderr  # progress
+    assert document["compile_s"] > 0 and document["solve_s"] > 0
 
     # The bad targets and the resized one in this process (`fitting.cli.main`, the entry point's own code:
     # exit status, stderr and files as a process would leave them), sparing a JAX start-up for each.
@@ -270,6 +272,30 @@ def test_cli_end_to_end_and_bad_targets(tmp_path, target, capsys):
                             "--resize", "--max-steps", "2", "--quiet")
     assert code == 0, stderr
     assert (tmp_path / "resized.json").exists()
+
+
+def test_second_cli_fit_compiles_nothing(tmp_path):
+    """scatter-fit keeps JAX's persistent compilation cache (under $XDG_CACHE_HOME here): a second fit of the
+    same scene shape, in a new process, compiles no XLA program (RESULT.json's `backend_compiles`)."""
+    from scatter_jax import io
+
+    scene_file = tmp_path / "scene.json"
+    scene_file.write_text(json.dumps(TINY))
+    target_file = tmp_path / "target.exr"
+    io.write_exr(target_file, np.asarray(sj.render(sj.load_scene(TINY)), np.float32), None, None)
+    env = {k: v for k, v in os.environ.items() if k != "JAX_COMPILATION_CACHE_DIR"}
+    env["XDG_CACHE_HOME"] = str(tmp_path / "cache")
+    counts = []
+    for run in range(2):
+        out = tmp_path / f"result{run}.json"
+        result = subprocess.run([sys.executable, "-m", "fitting.cli", "--scene", str(scene_file), "--target",
+                                 str(target_file), "--fit", "beta", "--init", "beta=0.01", "--max-steps", "3",
+                                 "--quiet", "--out", str(out)], capture_output=True, text=True, timeout=300,
+                                env=env)
+        assert result.returncode == 0, result.stderr
+        counts.append(json.loads(out.read_text())["backend_compiles"])
+    assert counts[0] > 0 and counts[1] == 0, counts
+    assert any((tmp_path / "cache" / "scatter_jax" / "xla").iterdir())
 
 
 def test_float32_fit_converges_with_x64_on():

@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import warnings
+from pathlib import Path
 
 from scatter_jax.schema._schema import SceneError
 
@@ -22,9 +24,33 @@ def _one_line_warning(message, category, filename, lineno, file=None, line=None)
     print(f"warning: {message}", file=sys.stderr if file is None else file)
 
 
+def compilation_cache_dir() -> Path:
+    """Where the command-line tools keep JAX's persistent compilation cache: `$JAX_COMPILATION_CACHE_DIR` if
+    set, else `scatter_jax/xla` under `$XDG_CACHE_HOME` (default ~/.cache)."""
+    if os.environ.get("JAX_COMPILATION_CACHE_DIR"):
+        return Path(os.environ["JAX_COMPILATION_CACHE_DIR"])
+    base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
+    return Path(base) / "scatter_jax" / "xla"
+
+
+def enable_compilation_cache() -> None:
+    """JAX's persistent compilation cache on, every program cached (no minimum compile time): a second
+    `scatter-render` or `scatter-fit` of the same scene shape compiles nothing. Where the variable
+    `JAX_COMPILATION_CACHE_DIR` is set (the test suite's temporary one), JAX already reads it and its settings
+    are left as they are."""
+    import jax
+
+    if os.environ.get("JAX_COMPILATION_CACHE_DIR"):
+        return
+    jax.config.update("jax_compilation_cache_dir", str(compilation_cache_dir()))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+
+
 def run_main(run, argv=None) -> None:
     """Call `run(argv)` and exit with its status; bad input exits 2 with one line, an interrupt 130; a warning
-    (e.g. a scene asking for what it cannot get) is one line on stderr."""
+    (e.g. a scene asking for what it cannot get) is one line on stderr. JAX's compilation cache is on
+    (`enable_compilation_cache`)."""
+    enable_compilation_cache()
     shown = warnings.showwarning
     warnings.showwarning = _one_line_warning
     try:
