@@ -19,6 +19,7 @@ import jax
 import jax.numpy as jnp
 
 from scatter_jax.geometry._surfaces import first_hit, lambertian_radiance
+from scatter_jax.integrate._closed_form import box_single_scattering, closed_form_applies
 from scatter_jax.lights._lights import equiangular_fractions
 
 # Media unbounded along a ray (height fog, plane-parallel atmosphere at the horizon) end this far from the
@@ -116,7 +117,7 @@ def segment_boundaries(media, lights, origin, direction, t_near, t_end, samples,
 
 
 def march_ray(media, lights, origin, direction, t_near, t_far, jitter, samples, sky=None, clip_to_media=True,
-              multiple=None, geometry=(), shadow_maps=None):
+              multiple=None, geometry=(), shadow_maps=None, closed_form=False):
     """Single-scattered radiance along one ray.
 
     **Arguments:** `media`, `lights`: tuples of prepared media and lights; `origin`, `direction` (3,), unit
@@ -126,7 +127,9 @@ def march_ray(media, lights, origin, direction, t_near, t_far, jitter, samples, 
     `multiple.MultipleSource` whose orders ≥ 2 are added to the source, or None (single scattering);
     `geometry`: a tuple of opaque surfaces (geometry.py) that stop the ray, lit as Lambertian reflectors;
     `shadow_maps`: per light a `shadows.ShadowMap` (its in-scattering is zero where the map says shadow) or
-    None, or None for no shadows at all (both static in structure: no surfaces, no shadow code).
+    None, or None for no shadows at all (both static in structure: no surfaces, no shadow code);
+    `closed_form`: integrate the in-scattering exactly instead of marching it where the scene allows
+    (`_closed_form.closed_form_applies`: one homogeneous box fog, directional lights; static).
 
     **Returns:** `(in_scattered (c,), transmittance (c,), depth, attenuated_background (c,))`: the radiance
     scattered into the ray (the input irradiance's units per sr), the view transmittance to the end of the
@@ -141,6 +144,11 @@ def march_ray(media, lights, origin, direction, t_near, t_far, jitter, samples, 
     if geometry:
         t_surface, surface_normal, surface_albedo = first_hit(geometry, origin, direction)
     t_end = jnp.minimum(jnp.minimum(jnp.minimum(t_far, t_ground), t_surface), t_near + MAX_RAY_LENGTH_M)
+    if closed_form and closed_form_applies(media, lights, multiple, shadow_maps, clip_to_media):
+        radiance, transmittance = box_single_scattering(media[0], lights, origin, direction, t_near, t_end)
+        return _with_background(media, lights, origin, direction, t_far, t_ground, t_surface, geometry,
+                                shadow_maps, sky, radiance, transmittance,
+                                None if not geometry else (surface_normal, surface_albedo))
     extra = () if multiple is None else multiple.view_intervals(origin, direction)
     boundaries = segment_boundaries(media, lights, origin, direction, t_near, t_end, samples, clip_to_media,
                                      extra)
@@ -196,7 +204,16 @@ def march_ray(media, lights, origin, direction, t_near, t_far, jitter, samples, 
 
     init = (jnp.ones((channels,), dtype), jnp.zeros((channels,), dtype))
     (transmittance, radiance), _ = jax.lax.scan(step, init, segments)
+    return _with_background(media, lights, origin, direction, t_far, t_ground, t_surface, geometry, shadow_maps,
+                            sky, radiance, transmittance, None if not geometry else (surface_normal, surface_albedo))
 
+
+def _with_background(media, lights, origin, direction, t_far, t_ground, t_surface, geometry, shadow_maps, sky,
+                     radiance, transmittance, surface):
+    """`march_ray`'s result from the in-scattered radiance and the view transmittance: the ground, surfaces
+    (`surface`: their normal and albedo at the hit), the sky and the sun's disk behind them, and the depth."""
+    dtype = origin.dtype
+    channels = radiance.shape[-1]
     hits_surface = jnp.isfinite(t_surface) & (t_surface <= t_far) & (t_surface < t_ground)
     hits_ground = jnp.isfinite(t_ground) & (t_ground <= t_far) & ~hits_surface
     background = jnp.zeros((channels,), dtype)
@@ -205,6 +222,7 @@ def march_ray(media, lights, origin, direction, t_near, t_far, jitter, samples, 
         return light_transmittance(media, x, to_light, distance)
 
     if geometry:
+        surface_normal, surface_albedo = surface
         point = origin + jnp.where(hits_surface, t_surface, 0.0) * direction
         lit = lambertian_radiance(point, surface_normal, surface_albedo, lights, shadow_maps,
                                   transmittance_to_light)

@@ -69,7 +69,8 @@ def _render_layers(scene: Scene, jitter_texture):
     def one_ray(ray):
         direction, t_near, t_far, offset = ray
         return march_ray(media, scene.lights, camera.position, direction, t_near, t_far, offset,
-                         options.samples, sky, options.interval_clipping, multiple, scene.geometry, shadow_maps)
+                         options.samples, sky, options.interval_clipping, multiple, scene.geometry, shadow_maps,
+                         options.closed_form)
 
     rays = (directions.reshape(-1, 3), near.reshape(-1), far.reshape(-1), jitter.reshape(-1))
     chunk = options.chunk_rays or default_chunk_rays()

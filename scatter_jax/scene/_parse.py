@@ -81,6 +81,8 @@ class RenderOptions:
     blur_depth_sigma_m: float = 1.0
     blur_light_sigma: float = 0.0  # > 0: demodulate the blur by the light guide (blur.light_guide)
     interval_clipping: bool = True  # False: march each medium over the whole near–far range (benchmarks)
+    # True: single scattering integrated exactly where the scene allows (integrate/_closed_form.py)
+    closed_form: bool = False
     multiple: MultipleOptions = MultipleOptions()  # render.multiple; used when scattering is "multiple"
 
 
@@ -344,6 +346,7 @@ def parse_render_options(s: Section) -> RenderOptions:
         sp.finish()
     chunk = s.number("chunk_rays", 0, lo=0, integer=True)
     clipping = s.boolean("interval_clipping", True)
+    closed_form = s.boolean("closed_form", False)
     blur = s.section("blur", None, nullable=True)
     blur_sigma, blur_depth_sigma, blur_light_sigma = 0.0, 1.0, 0.0
     if blur is not None:
@@ -358,7 +361,7 @@ def parse_render_options(s: Section) -> RenderOptions:
     s.finish()
     return RenderOptions(samples=samples, scattering=scattering, supersample=supersample, jitter=jitter,
                          seed=seed, frame=frame, spectral_wavelengths=wavelengths, chunk_rays=chunk,
-                         interval_clipping=clipping, blur_sigma_px=blur_sigma,
+                         interval_clipping=clipping, closed_form=closed_form, blur_sigma_px=blur_sigma,
                          blur_depth_sigma_m=blur_depth_sigma, blur_light_sigma=blur_light_sigma,
                          multiple=multiple)
 
