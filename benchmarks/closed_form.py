@@ -42,8 +42,9 @@ def main() -> int:
     reference = np.asarray(sj.render(sj.load_scene(doc, dtype=jnp.float64), closed_form=True))
     scene = sj.load_scene(doc, dtype=jnp.float32)
     rows = []
-    for label, options in (("closed form", dict(closed_form=True)), ("march, 64 samples", dict(samples=64)),
-                           ("march, 256 samples", dict(samples=256))):
+    methods = (("closed form", dict(closed_form=True)), ("march, 64 samples", dict(samples=64, closed_form=False)),
+               ("march, 256 samples", dict(samples=256, closed_form=False)))
+    for label, options in methods:
         sj.render(scene, **options).block_until_ready()
         times = []
         for _ in range(REPEATS):

@@ -37,9 +37,11 @@ def test_blur_reduces_the_error_of_jittered_few_samples():
     document = json.loads((ROOT / "data/scenes/box_fog.json").read_text())
     document["camera"].update(width=48, height=36)
     scene = sj.load_scene(document, dtype=jnp.float64)
-    reference = np.asarray(sj.render(scene, samples=1024))
-    noisy = np.asarray(sj.render(scene, samples=8, jitter="blue"))
-    blurred = np.asarray(sj.render(scene, samples=8, jitter="blue", blur={"sigma": 1.5, "depth_sigma": 10.0}))
+    reference = np.asarray(sj.render(scene))  # exact (integrate/_closed_form.py)
+    # Marched with 8 jittered samples (the box would otherwise be integrated exactly).
+    noisy = np.asarray(sj.render(scene, samples=8, jitter="blue", closed_form=False))
+    blurred = np.asarray(sj.render(scene, samples=8, jitter="blue", blur={"sigma": 1.5, "depth_sigma": 10.0},
+                                   closed_form=False))
     assert relative_rmse(blurred, reference) < 0.8 * relative_rmse(noisy, reference)
 
 

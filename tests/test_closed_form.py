@@ -39,8 +39,8 @@ def document(camera):
 def test_closed_form_equals_the_converged_march(camera):
     scene = sj.load_scene(document(camera), dtype=jnp.float64)
     exact = np.asarray(sj.render(scene, closed_form=True))
-    coarse = np.asarray(sj.render(scene, samples=256))
-    fine = np.asarray(sj.render(scene, samples=8192))
+    coarse = np.asarray(sj.render(scene, samples=256, closed_form=False))
+    fine = np.asarray(sj.render(scene, samples=8192, closed_form=False))
     assert exact.max() > 0 and np.all(np.isfinite(exact))
     scale = np.sqrt(np.mean(exact ** 2))
     fine_error = np.sqrt(np.mean((fine - exact) ** 2)) / scale
@@ -72,4 +72,5 @@ def test_closed_form_is_used_only_where_it_is_exact():
     doc = copy.deepcopy(BOX)
     doc["lights"].append({"kind": "point", "position": [0, 0, 0], "intensity": [50, 50, 50], "range": 100})
     scene = sj.load_scene(doc, dtype=jnp.float64)
-    np.testing.assert_array_equal(np.asarray(sj.render(scene, closed_form=True)), np.asarray(sj.render(scene)))
+    np.testing.assert_array_equal(np.asarray(sj.render(scene, closed_form=True)),
+                                  np.asarray(sj.render(scene, closed_form=False)))

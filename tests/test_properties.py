@@ -392,6 +392,7 @@ def test_same_seed_same_image_bit_for_bit(document):
 
 def test_same_seed_same_image_after_recompiling():
     document = _fixed_box_document()
+    document["render"]["closed_form"] = False  # marched: the seed places its jittered samples
     first = np.asarray(scatter_jax.render(scatter_jax.load_scene(document)))
     jax.clear_caches()
     again = np.asarray(scatter_jax.render(scatter_jax.load_scene(document)))

@@ -51,13 +51,14 @@ def test_wide_cameras(kind, extra):
 
 
 def test_jitter_changes_samples_not_the_mean():
-    plain = np.asarray(sj.render(sj.load_scene(BOX), samples=8))
+    march = {"samples": 8, "closed_form": False}  # the box would be integrated exactly, with no samples to jitter
+    plain = np.asarray(sj.render(sj.load_scene(BOX), **march))
     for mode in ("white", "bayer", "blue"):
-        jittered = np.asarray(sj.render(sj.load_scene(BOX), samples=8, jitter=mode))
+        jittered = np.asarray(sj.render(sj.load_scene(BOX), jitter=mode, **march))
         assert not np.allclose(jittered, plain)
         assert abs(jittered.mean() / plain.mean() - 1) < 0.02
-    same = np.asarray(sj.render(sj.load_scene(BOX), samples=8, jitter="white", seed=3))
-    again = np.asarray(sj.render(sj.load_scene(BOX), samples=8, jitter="white", seed=3))
+    same = np.asarray(sj.render(sj.load_scene(BOX), jitter="white", seed=3, **march))
+    again = np.asarray(sj.render(sj.load_scene(BOX), jitter="white", seed=3, **march))
     np.testing.assert_array_equal(same, again)
 
 

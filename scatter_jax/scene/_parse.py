@@ -81,8 +81,8 @@ class RenderOptions:
     blur_depth_sigma_m: float = 1.0
     blur_light_sigma: float = 0.0  # > 0: demodulate the blur by the light guide (blur.light_guide)
     interval_clipping: bool = True  # False: march each medium over the whole near–far range (benchmarks)
-    # True: single scattering integrated exactly where the scene allows (integrate/_closed_form.py)
-    closed_form: bool = False
+    # Single scattering integrated exactly where the scene allows (integrate/_closed_form.py); False: marched
+    closed_form: bool = True
     multiple: MultipleOptions = MultipleOptions()  # render.multiple; used when scattering is "multiple"
 
 
@@ -346,7 +346,7 @@ def parse_render_options(s: Section) -> RenderOptions:
         sp.finish()
     chunk = s.number("chunk_rays", 0, lo=0, integer=True)
     clipping = s.boolean("interval_clipping", True)
-    closed_form = s.boolean("closed_form", False)
+    closed_form = s.boolean("closed_form", True)
     blur = s.section("blur", None, nullable=True)
     blur_sigma, blur_depth_sigma, blur_light_sigma = 0.0, 1.0, 0.0
     if blur is not None:
