@@ -35,9 +35,14 @@ from ._methods import unserved_lights as unserved_lights
 from ._segmented import CACHED_PAIR_TERMS as CACHED_PAIR_TERMS
 from ._segmented import COLUMN_POINTS as COLUMN_POINTS
 from ._segmented import CUBE_NODES as CUBE_NODES
+from ._segmented import ESCAPE_COLUMN_POINTS as ESCAPE_COLUMN_POINTS
+from ._segmented import ESCAPE_DIRECTIONS as ESCAPE_DIRECTIONS
+from ._segmented import ESCAPE_NODES as ESCAPE_NODES
 from ._segmented import GATHER_PAIRS as GATHER_PAIRS
 from ._segmented import MAX_FORWARD_FRACTION as MAX_FORWARD_FRACTION
+from ._segmented import MAX_MEAN_COSINE as MAX_MEAN_COSINE
 from ._segmented import MAX_TAIL_RATIO as MAX_TAIL_RATIO
+from ._segmented import MAX_VOXEL_OPTICAL_THICKNESS as MAX_VOXEL_OPTICAL_THICKNESS
 from ._segmented import NEAR_CAMERA_NODES as NEAR_CAMERA_NODES
 from ._segmented import NEAR_CAMERA_RADIUS_CELLS as NEAR_CAMERA_RADIUS_CELLS
 from ._segmented import PHASE_QUADRATURE_NODES as PHASE_QUADRATURE_NODES
@@ -55,8 +60,10 @@ from ._segmented import basis_weights as basis_weights
 from ._segmented import build_medium as build_medium
 from ._segmented import delta_m_phase as delta_m_phase
 from ._segmented import direction_products as direction_products
+from ._segmented import escape_probability as escape_probability
 from ._segmented import legendre as legendre
 from ._segmented import phase_legendre_coefficients as phase_legendre_coefficients
+from ._segmented import range_warnings as range_warnings
 from ._segmented import region_box as region_box
 from ._segmented import serves_region as serves_region
 from ._skylight import SkylightSource as SkylightSource

@@ -114,8 +114,16 @@ NEAR_CAMERA_NODES = 4
 # share one (a fine cell spans several samples at 128 and more). 32 (a read per fine cell across the box) moved
 # the path-tracer test boxes by ≤ 0.04 points from 64 and saved 7 ms of 64 at 64×48; 16 moved them by 0.7.
 TABLE_READS_PER_RAY = 32
-# The largest ratio of successive orders the geometric tail extrapolates with (albedo-1 fog converges slowly).
+# The largest ratio of successive orders the geometric tail extrapolates with (albedo-1 fog converges slowly); the
+# ratio is also capped by the operator's own bound (`_geometric_tail`), which is below this in any finite box.
 MAX_TAIL_RATIO = 0.98
+# The escape probability of each voxel (`escape_probability`), which makes the gather conserve energy
+# (`_energy_conserving`): Gauss–Legendre points per axis over the voxel, directions of a Fibonacci sphere, and
+# points on each exit segment that average a grid fog's voxel densities. Against 4³ points × 512 directions
+# the 2³ × 96 differ by < 0.5% (the 300 × 100 × 100 m albedo-1 haze of tests/test_multiple_stress.py).
+ESCAPE_NODES = 2
+ESCAPE_DIRECTIONS = 96
+ESCAPE_COLUMN_POINTS = 8
 # Points on a voxel-to-voxel segment that average a grid fog's density for its transmittance.
 COLUMN_POINTS = 4
 
@@ -139,6 +147,63 @@ COLUMN_POINTS = 4
 REGION_MARGIN = 1.0
 REGION_SUBVOXEL = 4
 REGION_READS_PER_RAY = 64
+
+
+# Where the method is known to lose accuracy (docs/multiple_scattering.md: within 5% of the path tracer for
+# box τ ≤ 4, HG g ≤ 0.8 on the default grid; τ = 10, voxels of 1.25 mean free paths, 4–15% off; HG 0.9 well
+# beyond): voxels optically thicker than this (the δ-M scaled extinction of the densest voxel's largest
+# side, the largest channel), and phases of mean cosine above this. Beyond either, loading the scene warns.
+MAX_VOXEL_OPTICAL_THICKNESS = 1.0
+MAX_MEAN_COSINE = 0.85
+
+
+def range_warnings(media, options) -> list:
+    """Messages, one per bounded medium this method serves (`options.method` "segmented", at least 2 orders
+    resolved) that lies outside the range where it is accurate (`MAX_VOXEL_OPTICAL_THICKNESS`,
+    `MAX_MEAN_COSINE`), naming its τ, albedo and g; [] under a trace (the values cannot be looked at)."""
+    if options.method != "segmented" or options.orders == 1:
+        return []
+    messages = []
+    for index, medium in enumerate(media):
+        if not medium.is_bounded or medium_orders(options, index) < 2:
+            continue
+        try:
+            message = _range_message(medium, options.grid)
+        except (jax.errors.ConcretizationTypeError, jax.errors.TracerArrayConversionError):
+            return []
+        if message:
+            messages.append(f"media[{index}] ({type(medium).__name__}): {message}")
+    return messages
+
+
+def _range_message(medium, grid) -> str:
+    ((beta, absorption, phase),) = medium.components()
+    beta = np.asarray(beta, float)
+    absorption = np.asarray(absorption, float)
+    moments = np.asarray(phase_legendre_coefficients(phase, jnp.float32, degree=SH_DEGREE + 1), float)
+    g = float(4.0 * math.pi * moments[1] / 3.0)
+    forward = float(np.clip(4.0 * math.pi * moments[SH_DEGREE + 1] / (2 * SH_DEGREE + 3), 0.0,
+                            MAX_FORWARD_FRACTION))
+    rho = float(np.asarray(medium.rho))
+    peak = rho
+    if medium.is_heterogeneous:  # the densest node (a voxel's average is at most that)
+        peak = rho * float(np.max(np.asarray(medium.density, float)))
+        rho = rho * float(np.mean(np.asarray(medium.density, float)))
+    size = np.asarray(medium.box_max, float) - np.asarray(medium.box_min, float)
+    extinction = beta + absorption
+    voxel = float(np.max((beta * (1.0 - forward) + absorption) * peak) * np.max(size) / grid)
+    albedo = float(np.max(np.where(extinction > 0, beta / np.where(extinction > 0, extinction, 1.0), 0.0)))
+    if voxel <= MAX_VOXEL_OPTICAL_THICKNESS and g <= MAX_MEAN_COSINE:
+        return ""
+    tau = float(np.max(extinction) * rho)
+    across = f"{tau * np.min(size):.3g}" if np.min(size) == np.max(size) else \
+        f"{tau * np.min(size):.3g}–{tau * np.max(size):.3g}"
+    return (f"the segmented multiple scattering is outside the range where it is accurate (box τ {across} "
+            f"across its sides, the largest channel, albedo {albedo:.3g}, g {round(g, 2) + 0.0:.2f}; voxels of δ-M "
+            f"scaled τ {voxel:.3g} on the {grid}³ grid): "
+            f"validated for voxels of τ ≤ {MAX_VOXEL_OPTICAL_THICKNESS:g} and g ≤ {MAX_MEAN_COSINE:g}, beyond "
+            f"them expect errors well above 5% (docs/multiple_scattering.md); a finer render.multiple.grid "
+            f"thins the voxels")
 
 
 def serves_region(medium, light) -> bool:
@@ -783,6 +848,8 @@ def build_medium(index, medium, media, scene, options, orders, lights=None) -> S
         gather = _gather_operator(voxels, sigma_s, sigma_t, extinction, p_k, chi_k, stencil)
     else:
         gather = _convolution_operator(voxels, sigma_s, sigma_t, extinction, p_k, chi_k, stencil)
+    albedo = scaled_beta / jnp.where(extinction > 0, extinction, 1.0)
+    gather, rescattered = _energy_conserving(gather, albedo * (1.0 - escape_probability(voxels, medium, extinction)))
     cells = VIEW_UPSAMPLING * options.grid
     fine = _fine_centres(medium, cells)
     to_camera = scene.camera.position - fine
@@ -801,7 +868,7 @@ def build_medium(index, medium, media, scene, options, orders, lights=None) -> S
             s = gather(s)
             total = total + s
         if options.tail and previous is not None:
-            total = total + _geometric_tail(s, previous, sigma_s)
+            total = total + _geometric_tail(s, previous, sigma_s, jnp.max(rescattered, axis=0))
     fine_total = _upsample(total.reshape(total.shape[0], -1), options.grid, cells, dtype).reshape(
         (-1,) + total.shape[1:])
     fine_total = fine_total * (1.0 - forward)
@@ -863,15 +930,81 @@ def _fine_centres(medium, cells):
     return medium.box_min + (jnp.asarray(index, medium.box_min.dtype) + 0.5) * spacing
 
 
-def _geometric_tail(last, previous, sigma_s):
+def _geometric_tail(last, previous, sigma_s, bound):
     r"""Orders beyond the last computed one, as the geometric series of its ratio to the one before:
     $s_V\,r/(1 - r)$, $r = E_V/E_{V-1}$ per channel, $E_v = \sum_i\sigma_s(i)\,s^v_0(i)$ (the orders'
     scattered power). High orders converge to the medium's slowest-decaying mode, so their shape is the last
-    order's and their ratio settles; r is capped at `MAX_TAIL_RATIO`."""
+    order's and their ratio settles (from below: the early orders, nearer the lit faces, escape more).
+
+    r is capped at `bound` (c,), the largest fraction of any voxel's emission that the operator scatters
+    again, $\max_j\varpi'(1 - P_{esc}(j))$ (`_energy_conserving`): the operator's column sums, which bound
+    its spectral radius in the scattered-power norm (a power iteration cannot grow faster), and at
+    `MAX_TAIL_RATIO`."""
     energy_last = jnp.sum(sigma_s * last[:, 0, :], axis=0)
     energy_previous = jnp.sum(sigma_s * previous[:, 0, :], axis=0)
-    ratio = jnp.clip(energy_last / jnp.where(energy_previous > 0, energy_previous, 1.0), 0.0, MAX_TAIL_RATIO)
+    cap = jnp.minimum(bound, MAX_TAIL_RATIO)
+    ratio = jnp.clip(energy_last / jnp.where(energy_previous > 0, energy_previous, 1.0), 0.0, cap)
     return last * (ratio / (1.0 - ratio))
+
+
+def escape_probability(voxels, medium, extinction):
+    r"""(N, c): the probability that light emitted isotropically and uniformly over voxel i leaves the medium's
+    box uncollided, $\frac{1}{4\pi}\int d\Omega\,\langle e^{-\tau(\mathbf x, \boldsymbol\omega)}\rangle_{\mathbf x
+    \in i}$, τ the column of `extinction` (m⁻¹ per unit density: the δ-M scaled one) from x to the box's face
+    along ω: `ESCAPE_NODES`³ Gauss points × `ESCAPE_DIRECTIONS` directions; a grid fog's column averages the
+    voxel densities at `ESCAPE_COLUMN_POINTS` points on the segment (nearest voxel, as `_Voxels.columns`)."""
+    dtype = voxels.spacing.dtype
+    x, w = np.polynomial.legendre.leggauss(ESCAPE_NODES)
+    sub = np.stack(np.meshgrid(x, x, x, indexing="ij"), axis=-1).reshape(-1, 3) * 0.5
+    sub_w = np.prod(np.stack(np.meshgrid(w, w, w, indexing="ij"), axis=-1).reshape(-1, 3) * 0.5, axis=-1)
+    i = np.arange(ESCAPE_DIRECTIONS) + 0.5
+    z = 1.0 - 2.0 * i / ESCAPE_DIRECTIONS
+    r = np.sqrt(1.0 - z * z)
+    phi = math.pi * (1.0 + math.sqrt(5.0)) * i
+    directions = np.stack([r * np.cos(phi), r * np.sin(phi), z], axis=-1)  # no component exactly 0
+    inverse = jnp.asarray(1.0 / directions, dtype)  # (D, 3)
+    directions = jnp.asarray(directions, dtype)
+    points = voxels.centres[:, None, :] + jnp.asarray(sub, dtype) * voxels.spacing  # (N, Q, 3)
+    t_a = (medium.box_min - points[:, :, None, :]) * inverse
+    t_b = (medium.box_max - points[:, :, None, :]) * inverse
+    t_exit = jnp.maximum(jnp.min(jnp.maximum(t_a, t_b), axis=-1), 0.0)  # (N, Q, D)
+    if voxels.heterogeneous:
+        fractions = jnp.asarray((np.arange(ESCAPE_COLUMN_POINTS) + 0.5) / ESCAPE_COLUMN_POINTS, dtype)
+
+        def mean_density(block):  # (Q, 3) points, (Q, D) exits → (Q, D)
+            at, exits = block
+            along = at[:, None, None, :] + (exits[:, :, None] * fractions)[..., None] * directions[None, :, None, :]
+            cells = jnp.clip(jnp.floor((along - voxels.centres[0] + 0.5 * voxels.spacing) / voxels.spacing), 0,
+                             voxels.grid - 1).astype(jnp.int32)
+            return jnp.mean(voxels.density[voxels.flat(cells)], axis=-1)
+
+        column = jax.lax.map(mean_density, (points, t_exit)) * t_exit
+    else:
+        column = voxels.density[0] * t_exit
+    uncollided = jnp.mean(jnp.exp(-column[..., None] * extinction), axis=2)  # (N, Q, c)
+    return jnp.einsum("nqc,q->nc", uncollided, jnp.asarray(sub_w, dtype))
+
+
+def _energy_conserving(gather, rescattered):
+    r"""The gather with each source voxel's column scaled so that the fraction of its isotropic emission that
+    is scattered again is `rescattered` (N, c), $\varpi'(1 - P_{esc})$ (`escape_probability`), as in the
+    medium: returns (the scaled map, rescattered).
+
+    Why: the operator sees each receiver from its centre and each source as a ball of the voxel's volume; the
+    balls of neighbouring voxels overlap the receiver's own ball, so near sources are counted twice, and the
+    more so the thicker a voxel and the less cubic. In a 300 × 100 × 100 m box on the 8³ grid (voxels 37.5 ×
+    12.5 × 12.5 m) of albedo 1 and blue σ_t = 0.03 m⁻¹ the unscaled operator scattered 1.15–1.40× the light
+    the medium does, 1.076 of each central voxel's emission (a gain above 1): its orders' ratio tended to
+    0.94 where the medium's is 0.75, and the geometric tail ran away (49× the path tracer). In the 100 m
+    test cube (τ = 3) it was 0.995–1.10×. The scale multiplies the source field before the gather, so each
+    order costs what it did; its column sums are the operator's row sums by the pairs' symmetry (σ_t/σ_s is
+    the same in every voxel)."""
+    size = rescattered.shape[0]
+    k = (SH_DEGREE + 1) ** 2
+    isotropic = jnp.zeros((size, k) + rescattered.shape[1:], rescattered.dtype).at[:, 0, :].set(1.0)
+    discrete = gather(isotropic)[:, 0, :]
+    scale = jnp.where(discrete > 0, rescattered / jnp.where(discrete > 0, discrete, 1.0), 1.0)
+    return (lambda s: gather(scale[:, None, :] * s)), rescattered
 
 
 def build(scene, media, options) -> list:

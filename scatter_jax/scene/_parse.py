@@ -36,7 +36,7 @@ from scatter_jax.media._phase import (
     IsotropicPhase,
     RayleighPhase,
 )
-from scatter_jax.multiple import MULTIPLE_METHODS, MultipleOptions, resolve_orders, unserved_lights
+from scatter_jax.multiple import MULTIPLE_METHODS, MultipleOptions, range_warnings, resolve_orders, unserved_lights
 from scatter_jax.post import _spectral as spectral
 from scatter_jax.post._composite import Composite, parse_composite
 from scatter_jax.schema._schema import REQUIRED, SceneError, Section, describe
@@ -418,6 +418,12 @@ def _warn_unserved_lights(media, lights, options):
                       f"(docs/multiple_scattering.md)", stacklevel=4)
 
 
+def _warn_out_of_range(media, options):
+    """A warning for each bounded medium outside the range where the segmented method is accurate."""
+    for message in range_warnings(media, options):
+        warnings.warn(f"render.multiple: {message}", stacklevel=4)
+
+
 def parse_scene(document: dict, dtype=jnp.float32, base_dir=None) -> Scene:
     """Validate a scene document and build the `Scene` (raises `SceneError` naming the key path).
 
@@ -470,6 +476,7 @@ def parse_scene(document: dict, dtype=jnp.float32, base_dir=None) -> Scene:
     root.finish()
     if options.scattering == "multiple":  # said once the scene is known to load
         _warn_unserved_lights(media, lights, options.multiple)
+        _warn_out_of_range(media, options.multiple)
     to_rgb = None if wavelengths is None else jnp.asarray(spectral.spectral_to_linear_srgb(wavelengths), dtype)
     return Scene(camera=camera, media=tuple(media), lights=tuple(lights), options=options,
                  channels_to_rgb=to_rgb, sky=sky, document=root.normalised, geometry=geometry,
