@@ -35,6 +35,7 @@ from ._methods import unserved_lights as unserved_lights
 from ._segmented import CACHED_PAIR_TERMS as CACHED_PAIR_TERMS
 from ._segmented import COLUMN_POINTS as COLUMN_POINTS
 from ._segmented import CUBE_NODES as CUBE_NODES
+from ._segmented import DENSE_TAIL_VOXELS as DENSE_TAIL_VOXELS
 from ._segmented import ESCAPE_COLUMN_POINTS as ESCAPE_COLUMN_POINTS
 from ._segmented import ESCAPE_DIRECTIONS as ESCAPE_DIRECTIONS
 from ._segmented import ESCAPE_NODES as ESCAPE_NODES
@@ -45,6 +46,7 @@ from ._segmented import MAX_TAIL_RATIO as MAX_TAIL_RATIO
 from ._segmented import MAX_VOXEL_OPTICAL_THICKNESS as MAX_VOXEL_OPTICAL_THICKNESS
 from ._segmented import NEAR_CAMERA_NODES as NEAR_CAMERA_NODES
 from ._segmented import NEAR_CAMERA_RADIUS_CELLS as NEAR_CAMERA_RADIUS_CELLS
+from ._segmented import ORDER_ONE_SUBVOXEL as ORDER_ONE_SUBVOXEL
 from ._segmented import PHASE_QUADRATURE_NODES as PHASE_QUADRATURE_NODES
 from ._segmented import REGION_MARGIN as REGION_MARGIN
 from ._segmented import REGION_READS_PER_RAY as REGION_READS_PER_RAY

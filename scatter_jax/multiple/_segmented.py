@@ -55,8 +55,23 @@ reads both at the nearest fine cell, for all of a ray's samples before its scan 
 takes the phase at the ray's own scattering angle. Within a few fine cells of the camera, where the direction
 to the camera turns across a cell, the harmonics are evaluated with the ray's own direction instead
 (`SegmentedSource.ray_correction`: after the march, for the whole frame, and only where the camera is that
-close). Orders beyond the last computed one are added as a geometric series (`_geometric_tail`,
-`render.multiple.tail`).
+close).
+
+**Energy conservation and the orders beyond the last.** The gather sees each receiver from its centre and
+each source as a ball; near balls overlap the receiver's own, so in voxels thick or far from cubic the
+discrete operator scattered more light than the medium (1.15–1.40× in an albedo-1 300 × 100 × 100 m haze on
+8³ voxels, a gain of 1.076 at its central voxels) and the sum over orders ran away. So each source voxel's
+column is scaled to scatter the medium's $\varpi'(1 - P_{esc})$ of its emission again, $P_{esc}$ the
+voxel-averaged escape probability from the box (`escape_probability`, `_energy_conserving`): the operator's
+column sums are then below 1 and bound its spectral radius. Orders beyond the last computed one are added
+(`render.multiple.tail`) as the geometric series of the last two orders' ratio, capped by that bound
+(`_geometric_tail`), for the directional parts, and summed exactly for the isotropic part: one more order,
+then $(I - A)^{-1}A$ of it with A the operator's isotropic block in the similarity-scaled medium (a dense solve
+per channel up to `DENSE_TAIL_VOXELS` voxels, `_isotropic_tail`); in a box tens of mean free paths thick the
+last order's shape is still far from the slowest mode, and the geometric series alone left its middle dark.
+Order 1 is averaged over `ORDER_ONE_SUBVOXEL`³ points of each voxel (e^{−τ} is convex across a thick voxel).
+Loading a scene warns where a bounded medium is beyond the range where the method is accurate
+(`range_warnings`: voxels thicker than `MAX_VOXEL_OPTICAL_THICKNESS`, mean cosine above `MAX_MEAN_COSINE`).
 
 **Cost and memory.** For a homogeneous box an order is a convolution (any light), applied by FFTs
 (`_convolution_operator`; the kernels' mirror symmetries make their spectra real and cheap to tabulate); grid fog uses a gather over N = grid³ receivers × N (or M) sources, chunked with
@@ -124,6 +139,14 @@ MAX_TAIL_RATIO = 0.98
 ESCAPE_NODES = 2
 ESCAPE_DIRECTIONS = 96
 ESCAPE_COLUMN_POINTS = 8
+# The most voxels for which the orders beyond the last are summed exactly in their isotropic part (a dense
+# (N × N) solve per channel, `_isotropic_tail`); above it (grids finer than 10³) the geometric tail alone.
+DENSE_TAIL_VOXELS = 1000
+# Points per axis (midpoints of equal sub-cells) over which a bounded medium's order 1 is averaged in each voxel
+# (`_light_order_one`). The centre alone (1) left voxels a mean free path wide or more dark, since e^{−τ} is
+# convex: an albedo-1 box of τ 20 on 8³ voxels was 0.63 of the path tracer seen from outside, 0.55 from its
+# middle; with 2, 0.975 and 0.85 (with the energy-conserving gather and the isotropic tail).
+ORDER_ONE_SUBVOXEL = 2
 # Points on a voxel-to-voxel segment that average a grid fog's density for its transmittance.
 COLUMN_POINTS = 4
 
@@ -618,9 +641,9 @@ def _interpolate(values, grid, medium, points):
 def _light_order_one(voxels, media, light, p_k, medium, forward_beta):
     r"""Order 1 at the voxel centres for one light: coefficients (N, K, c) of
     $E\,T'\,p'(\boldsymbol\omega\cdot\mathbf a)$, a the light's propagation direction at the voxel, T' its
-    transmittance with this medium's extinction δ-M scaled (`_scaled_light`); for a `FogRegion` their mean
-    over `REGION_SUBVOXEL`³ points of the voxel (its edge cuts the voxels)."""
-    n_sub = REGION_SUBVOXEL if medium.confined else 1  # 1: the centre alone
+    transmittance with this medium's extinction δ-M scaled (`_scaled_light`), their mean over
+    `ORDER_ONE_SUBVOXEL`³ points of the voxel (a `FogRegion`: `REGION_SUBVOXEL`³, its edge cuts the voxels)."""
+    n_sub = REGION_SUBVOXEL if medium.confined else ORDER_ONE_SUBVOXEL
     f = (np.arange(n_sub) + 0.5) / n_sub - 0.5
     sub = np.stack(np.meshgrid(f, f, f, indexing="ij"), axis=-1).reshape(-1, 3)
     points = voxels.centres[:, None, :] + jnp.asarray(sub, voxels.spacing.dtype) * voxels.spacing  # (N, S, 3)
@@ -850,6 +873,9 @@ def build_medium(index, medium, media, scene, options, orders, lights=None) -> S
         gather = _convolution_operator(voxels, sigma_s, sigma_t, extinction, p_k, chi_k, stencil)
     albedo = scaled_beta / jnp.where(extinction > 0, extinction, 1.0)
     gather, rescattered = _energy_conserving(gather, albedo * (1.0 - escape_probability(voxels, medium, extinction)))
+    dense_tail = options.tail and voxels.centres.shape[0] <= DENSE_TAIL_VOXELS
+    if dense_tail:
+        propagate = _isotropic_tail(voxels, medium, scaled_beta, absorption, chi_k, stencil)
     cells = VIEW_UPSAMPLING * options.grid
     fine = _fine_centres(medium, cells)
     to_camera = scene.camera.position - fine
@@ -868,7 +894,14 @@ def build_medium(index, medium, media, scene, options, orders, lights=None) -> S
             s = gather(s)
             total = total + s
         if options.tail and previous is not None:
-            total = total + _geometric_tail(s, previous, sigma_s, jnp.max(rescattered, axis=0))
+            tail = _geometric_tail(s, previous, sigma_s, jnp.max(rescattered, axis=0))
+            if dense_tail:
+                # The isotropic part of the orders beyond the last summed exactly (`_isotropic_tail`), from one
+                # more order: the geometric tail assumes the last order's shape, which in a thick box is still
+                # far from the slowest mode (the light has not yet reached the middle).
+                following = gather(s)
+                tail = tail.at[:, 0, :].set(following[:, 0, :] + propagate(following[:, 0, :]))
+            total = total + tail
     fine_total = _upsample(total.reshape(total.shape[0], -1), options.grid, cells, dtype).reshape(
         (-1,) + total.shape[1:])
     fine_total = fine_total * (1.0 - forward)
@@ -983,6 +1016,60 @@ def escape_probability(voxels, medium, extinction):
         column = voxels.density[0] * t_exit
     uncollided = jnp.mean(jnp.exp(-column[..., None] * extinction), axis=2)  # (N, Q, c)
     return jnp.einsum("nqc,q->nc", uncollided, jnp.asarray(sub_w, dtype))
+
+
+def _isotropic_tail(voxels, medium, scaled_beta, absorption, chi_k, stencil):
+    r"""The map $r \mapsto \sum_{k\ge1} A^k r = (I - A)^{-1}A\,r$ (N, c) → (N, c) on the isotropic part of an
+    order, A the gather's isotropic block (the l = 0 → l = 0 terms: $p_0\,\sigma_s(j)T_{ij}K_{ij}$ and the own
+    ball) in the similarity-scaled medium $\sigma_s^* = (1 - g')\sigma_s'$, $\sigma_t^* = \sigma_t' - g'\sigma_s'$
+    (g' the δ-M scaled phase's mean cosine), energy-conserving as the gather (`_energy_conserving`). A dense
+    solve per channel (N ≤ `DENSE_TAIL_VOXELS`); traced in β, g, ρ, its cost fixed by the grid.
+
+    Why: high orders are nearly isotropic, and an isotropic medium of the transport coefficient carries their
+    scalar flux as the anisotropic one does (the similarity relation behind diffusion's σ_tr); the full
+    operator's orders would be needed in their hundreds in a box tens of mean free paths thick, where the
+    light scattered V times has not reached the middle and the geometric tail, which keeps the last order's
+    shape, leaves it dark (a camera at the centre of an albedo-1 box of τ 20: 6% of the path tracer).
+    $I - A$ is invertible: A's column sums are $\varpi^*(1 - P^*_{esc}) < 1$."""
+    g_scaled = chi_k[1]  # χ'_1
+    sigma_scaled = (1.0 - g_scaled) * scaled_beta
+    extinction = sigma_scaled + absorption
+    n = voxels.centres.shape[0]
+    centres = voxels.centres
+    offset = centres[:, None, :] - centres[None, :, :]
+    distance = jnp.sqrt(jnp.sum(offset * offset, axis=-1))
+    cells = voxels.index
+    squared = np.sum((cells[:, None, :] - cells[None, :, :]) ** 2, axis=-1)
+    keep = squared > 0
+    if stencil is not None:
+        keep &= squared <= np.max(np.sum(np.asarray(stencil) ** 2, axis=-1))
+    keep = jnp.asarray(keep)
+    distance_safe = jnp.where(keep, distance, 1.0)
+    if voxels.heterogeneous:
+        receivers = jnp.arange(n, dtype=jnp.int32)
+        sources = jnp.arange(n, dtype=jnp.int32)
+        column = jax.vmap(lambda i, d: voxels.columns(i, sources, d))(receivers, distance_safe)
+    else:
+        column = voxels.density[0] * distance_safe
+    kernel = jnp.where(keep, ball_kernel(distance_safe, voxels.radius), 0.0) / (4.0 * math.pi)
+    sigma_s = voxels.density[:, None] * sigma_scaled[None, :]  # (N, c)
+    sigma_t = voxels.density[:, None] * extinction[None, :]
+    # (c, N, N): receiver i, source j.
+    matrix = jnp.moveaxis(jnp.exp(-column[..., None] * extinction) * kernel[..., None] * sigma_s[None, :, :], -1, 0)
+    own = sigma_s * voxels.radius * segment_mean_transmittance(sigma_t * voxels.radius)  # (N, c)
+    matrix = matrix + jnp.moveaxis(own, -1, 0)[:, :, None] * jnp.eye(n, dtype=matrix.dtype)
+    albedo = sigma_scaled / jnp.where(extinction > 0, extinction, 1.0)
+    rescattered = albedo * (1.0 - escape_probability(voxels, medium, extinction))
+    discrete = jnp.sum(matrix, axis=2).T  # (N, c): the row sums = the column sums of σ_t, by the pairs' symmetry
+    scale = jnp.where(discrete > 0, rescattered / jnp.where(discrete > 0, discrete, 1.0), 1.0)
+    matrix = matrix * jnp.moveaxis(scale, -1, 0)[:, None, :]
+    system = jnp.eye(n, dtype=matrix.dtype) - matrix
+
+    def propagate(r):
+        rhs = jnp.einsum("cij,jc->ci", matrix, r) / (1.0 - g_scaled)
+        return jnp.linalg.solve(system, rhs[..., None])[..., 0].T
+
+    return propagate
 
 
 def _energy_conserving(gather, rescattered):
