@@ -473,9 +473,11 @@ def test_region_equals_a_box_fog_over_the_same_box(monkeypatch):
     """The region's source (a `FogRegion`: heterogeneous voxels, the pair gather, the fog's own columns,
     confined to its box) against the bounded-fog path (a box fog, the FFT convolution) where the two media are
     the same inside the box: a height fog of nearly constant density (scale height 10⁶ m) and a box fog over
-    the region's box (order 1 at the voxel centres for both, `REGION_SUBVOXEL` = 1). At points inside the box
-    and toward any camera direction their sources must agree; outside it the region's is 0."""
+    the region's box (order 1 at the voxel centres for both, `REGION_SUBVOXEL` = `ORDER_ONE_SUBVOXEL` = 1). At
+    points inside the box and toward any camera direction their sources must agree; outside it the region's
+    is 0."""
     monkeypatch.setattr(ms, "REGION_SUBVOXEL", 1)
+    monkeypatch.setattr(ms, "ORDER_ONE_SUBVOXEL", 1)
     camera, look_at = [2.0, -6.0, 5.0], [0.0, 6.0, 4.0]
     fog_doc = _height_fog_doc(LAMP, camera, look_at, scale_height=1e6, orders=3)
     fog = scatter_jax.load_scene(fog_doc, dtype=jnp.float64)

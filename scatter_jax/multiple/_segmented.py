@@ -135,13 +135,17 @@ MAX_TAIL_RATIO = 0.98
 # The escape probability of each voxel (`escape_probability`), which makes the gather conserve energy
 # (`_energy_conserving`): Gauss–Legendre points per axis over the voxel, directions of a Fibonacci sphere, and
 # points on each exit segment that average a grid fog's voxel densities. Against 4³ points × 512 directions
-# the 2³ × 96 differ by < 0.5% (the 300 × 100 × 100 m albedo-1 haze of tests/test_multiple_stress.py).
+# the 2³ × 96 differ by 1.8% at most, < 0.5% in the mean (the 300 × 100 × 100 m haze of
+# tests/test_multiple_stress.py).
 ESCAPE_NODES = 2
 ESCAPE_DIRECTIONS = 96
 ESCAPE_COLUMN_POINTS = 8
 # The most voxels for which the orders beyond the last are summed exactly in their isotropic part (a dense
 # (N × N) solve per channel, `_isotropic_tail`); above it (grids finer than 10³) the geometric tail alone.
 DENSE_TAIL_VOXELS = 1000
+# Conjugate-gradient iterations of that sum (`_conjugate_gradients`): the system's condition number is below
+# (1 + r)/(1 − r), r the largest fraction a voxel scatters again (≤ 0.97 in the albedo-1 boxes of τ 20).
+TAIL_CG_ITERATIONS = 32
 # Points per axis (midpoints of equal sub-cells) over which a bounded medium's order 1 is averaged in each voxel
 # (`_light_order_one`). The centre alone (1) left voxels a mean free path wide or more dark, since e^{−τ} is
 # convex: an albedo-1 box of τ 20 on 8³ voxels was 0.63 of the path tracer seen from outside, 0.55 from its
@@ -1054,22 +1058,52 @@ def _isotropic_tail(voxels, medium, scaled_beta, absorption, chi_k, stencil):
     kernel = jnp.where(keep, ball_kernel(distance_safe, voxels.radius), 0.0) / (4.0 * math.pi)
     sigma_s = voxels.density[:, None] * sigma_scaled[None, :]  # (N, c)
     sigma_t = voxels.density[:, None] * extinction[None, :]
-    # (c, N, N): receiver i, source j.
-    matrix = jnp.moveaxis(jnp.exp(-column[..., None] * extinction) * kernel[..., None] * sigma_s[None, :, :], -1, 0)
-    own = sigma_s * voxels.radius * segment_mean_transmittance(sigma_t * voxels.radius)  # (N, c)
-    matrix = matrix + jnp.moveaxis(own, -1, 0)[:, :, None] * jnp.eye(n, dtype=matrix.dtype)
+    # A = S diag(d): S (c, N, N) symmetric (receiver i, source j: p₀T_ijK_ij, and the own ball's a·(1 − e^{−σ_t a})/
+    # (σ_t a) on the diagonal), d (N, c) the sources' σ_s times the energy-conserving scale.
+    symmetric = jnp.moveaxis(jnp.exp(-column[..., None] * extinction) * kernel[..., None], -1, 0)
+    own = voxels.radius * segment_mean_transmittance(sigma_t * voxels.radius)  # (N, c)
+    symmetric = symmetric + jnp.moveaxis(own, -1, 0)[:, :, None] * jnp.eye(n, dtype=symmetric.dtype)
     albedo = sigma_scaled / jnp.where(extinction > 0, extinction, 1.0)
     rescattered = albedo * (1.0 - escape_probability(voxels, medium, extinction))
-    discrete = jnp.sum(matrix, axis=2).T  # (N, c): the row sums = the column sums of σ_t, by the pairs' symmetry
+    discrete = jnp.einsum("cij,jc->ic", symmetric, sigma_s)  # row sums = the column sums of σ_t (symmetry)
     scale = jnp.where(discrete > 0, rescattered / jnp.where(discrete > 0, discrete, 1.0), 1.0)
-    matrix = matrix * jnp.moveaxis(scale, -1, 0)[:, None, :]
-    system = jnp.eye(n, dtype=matrix.dtype) - matrix
+    root = jnp.sqrt(sigma_s * scale).T  # (c, N): d^{1/2}
+    # Â = d^{1/2} S d^{1/2} is symmetric with eigenvalues below 1 in modulus (A's column sums are), so I − Â is
+    # positive definite: conjugate gradients, a fixed number of iterations (XLA's CPU LU took 0.3–0.9 s for
+    # three 512² systems, CG 10 ms).
+    hat = root[:, :, None] * symmetric * root[:, None, :]
 
     def propagate(r):
-        rhs = jnp.einsum("cij,jc->ci", matrix, r) / (1.0 - g_scaled)
-        return jnp.linalg.solve(system, rhs[..., None])[..., 0].T
+        # y = Σ_{k≥1} A^k r solves y = A(r + y); with u = d^{1/2}(r + y): (I − Â)u = d^{1/2}r and y = S d^{1/2}u.
+        rhs = root * r.T / (1.0 - g_scaled)
+        u = _conjugate_gradients(hat, rhs)
+        return jnp.einsum("cij,cj->ci", symmetric, root * u).T
 
     return propagate
+
+
+def _conjugate_gradients(hat, rhs):
+    """(c, N): the solution u of (I − Â)u = rhs by `TAIL_CG_ITERATIONS` of conjugate gradients per channel
+    (Â (c, N, N) symmetric, spectral radius < 1), from u = rhs."""
+
+    def product(v):
+        return v - jnp.einsum("cij,cj->ci", hat, v)
+
+    def step(state, _):
+        u, residual, direction, squared = state
+        q = product(direction)
+        curvature = jnp.sum(direction * q, axis=-1)
+        alpha = jnp.where(curvature > 0, squared / jnp.where(curvature > 0, curvature, 1.0), 0.0)
+        u = u + alpha[:, None] * direction
+        residual = residual - alpha[:, None] * q
+        new_squared = jnp.sum(residual * residual, axis=-1)
+        beta = jnp.where(squared > 0, new_squared / jnp.where(squared > 0, squared, 1.0), 0.0)
+        return (u, residual, residual + beta[:, None] * direction, new_squared), None
+
+    residual = rhs - product(rhs)
+    state = (rhs, residual, residual, jnp.sum(residual * residual, axis=-1))
+    (u, _, _, _), _ = jax.lax.scan(step, state, None, length=TAIL_CG_ITERATIONS)
+    return u
 
 
 def _energy_conserving(gather, rescattered):
