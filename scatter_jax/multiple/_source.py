@@ -26,8 +26,9 @@ class MultipleOptions:
     `tolerance` of the radiance so far). `grid`: voxels per axis of the segmented method's grid. `neighbours`:
     the paper's M, how many voxels (the nearest first) a voxel gathers from; 0 = all of them.
     `directions`: directions of the LUT method's sphere integrals (Hillaire uses 64). `tail`: add the orders
-    beyond the highest as the geometric series of the last two orders' ratio (segmented method; false: the
-    orders up to `orders` exactly, as the error report's per-order columns).
+    beyond the highest (segmented method: their isotropic part summed exactly, the rest as the geometric
+    series of the last two orders' ratio; false: the orders up to `orders` exactly, as the error report's
+    per-order columns).
 
     Defaults: the segmented method on an 8³ grid gathering from all voxels, orders resolved to a tolerance
     of 3%, with the geometric tail. Measured (docs/multiple_scattering.md, benchmarks/results/multiple_error.md,
