@@ -55,8 +55,23 @@ reads both at the nearest fine cell, for all of a ray's samples before its scan 
 takes the phase at the ray's own scattering angle. Within a few fine cells of the camera, where the direction
 to the camera turns across a cell, the harmonics are evaluated with the ray's own direction instead
 (`SegmentedSource.ray_correction`: after the march, for the whole frame, and only where the camera is that
-close). Orders beyond the last computed one are added as a geometric series (`_geometric_tail`,
-`render.multiple.tail`).
+close).
+
+**Energy conservation and the orders beyond the last.** The gather sees each receiver from its centre and
+each source as a ball; near balls overlap the receiver's own, so in voxels thick or far from cubic the
+discrete operator scattered more light than the medium (1.15–1.40× in an albedo-1 300 × 100 × 100 m haze on
+8³ voxels, a gain of 1.076 at its central voxels) and the sum over orders ran away. So each source voxel's
+column is scaled to scatter the medium's $\varpi'(1 - P_{esc})$ of its emission again, $P_{esc}$ the
+voxel-averaged escape probability from the box (`escape_probability`, `_energy_conserving`): the operator's
+column sums are then below 1 and bound its spectral radius. Orders beyond the last computed one are added
+(`render.multiple.tail`) as the geometric series of the last two orders' ratio, capped by that bound
+(`_geometric_tail`), for the directional parts, and summed exactly for the isotropic part: one more order,
+then $(I - A)^{-1}A$ of it with A the operator's isotropic block in the similarity-scaled medium (a dense solve
+per channel up to `DENSE_TAIL_VOXELS` voxels, `_isotropic_tail`); in a box tens of mean free paths thick the
+last order's shape is still far from the slowest mode, and the geometric series alone left its middle dark.
+Order 1 is averaged over `ORDER_ONE_SUBVOXEL`³ points of each voxel (e^{−τ} is convex across a thick voxel).
+Loading a scene warns where a bounded medium is beyond the range where the method is accurate
+(`range_warnings`: voxels thicker than `MAX_VOXEL_OPTICAL_THICKNESS`, mean cosine above `MAX_MEAN_COSINE`).
 
 **Cost and memory.** For a homogeneous box an order is a convolution (any light), applied by FFTs
 (`_convolution_operator`; the kernels' mirror symmetries make their spectra real and cheap to tabulate); grid fog uses a gather over N = grid³ receivers × N (or M) sources, chunked with
@@ -114,8 +129,28 @@ NEAR_CAMERA_NODES = 4
 # share one (a fine cell spans several samples at 128 and more). 32 (a read per fine cell across the box) moved
 # the path-tracer test boxes by ≤ 0.04 points from 64 and saved 7 ms of 64 at 64×48; 16 moved them by 0.7.
 TABLE_READS_PER_RAY = 32
-# The largest ratio of successive orders the geometric tail extrapolates with (albedo-1 fog converges slowly).
+# The largest ratio of successive orders the geometric tail extrapolates with (albedo-1 fog converges slowly); the
+# ratio is also capped by the operator's own bound (`_geometric_tail`), which is below this in any finite box.
 MAX_TAIL_RATIO = 0.98
+# The escape probability of each voxel (`escape_probability`), which makes the gather conserve energy
+# (`_energy_conserving`): Gauss–Legendre points per axis over the voxel, directions of a Fibonacci sphere, and
+# points on each exit segment that average a grid fog's voxel densities. Against 4³ points × 512 directions
+# the 2³ × 96 differ by 1.8% at most, < 0.5% in the mean (the 300 × 100 × 100 m haze of
+# tests/test_multiple_stress.py).
+ESCAPE_NODES = 2
+ESCAPE_DIRECTIONS = 96
+ESCAPE_COLUMN_POINTS = 8
+# The most voxels for which the orders beyond the last are summed exactly in their isotropic part (a dense
+# (N × N) solve per channel, `_isotropic_tail`); above it (grids finer than 10³) the geometric tail alone.
+DENSE_TAIL_VOXELS = 1000
+# Conjugate-gradient iterations of that sum (`_conjugate_gradients`): the system's condition number is below
+# (1 + r)/(1 − r), r the largest fraction a voxel scatters again (≤ 0.97 in the albedo-1 boxes of τ 20).
+TAIL_CG_ITERATIONS = 32
+# Points per axis (midpoints of equal sub-cells) over which a bounded medium's order 1 is averaged in each voxel
+# (`_light_order_one`). The centre alone (1) left voxels a mean free path wide or more dark, since e^{−τ} is
+# convex: an albedo-1 box of τ 20 on 8³ voxels was 0.63 of the path tracer seen from outside, 0.55 from its
+# middle; with 2, 0.975 and 0.85 (with the energy-conserving gather and the isotropic tail).
+ORDER_ONE_SUBVOXEL = 2
 # Points on a voxel-to-voxel segment that average a grid fog's density for its transmittance.
 COLUMN_POINTS = 4
 
@@ -139,6 +174,63 @@ COLUMN_POINTS = 4
 REGION_MARGIN = 1.0
 REGION_SUBVOXEL = 4
 REGION_READS_PER_RAY = 64
+
+
+# Where the method is known to lose accuracy (docs/multiple_scattering.md: within 5% of the path tracer for
+# box τ ≤ 4, HG g ≤ 0.8 on the default grid; τ = 10, voxels of 1.25 mean free paths, 4–15% off; HG 0.9 well
+# beyond): voxels optically thicker than this (the δ-M scaled extinction of the densest voxel's largest
+# side, the largest channel), and phases of mean cosine above this. Beyond either, loading the scene warns.
+MAX_VOXEL_OPTICAL_THICKNESS = 1.0
+MAX_MEAN_COSINE = 0.85
+
+
+def range_warnings(media, options) -> list:
+    """Messages, one per bounded medium this method serves (`options.method` "segmented", at least 2 orders
+    resolved) that lies outside the range where it is accurate (`MAX_VOXEL_OPTICAL_THICKNESS`,
+    `MAX_MEAN_COSINE`), naming its τ, albedo and g; [] under a trace (the values cannot be looked at)."""
+    if options.method != "segmented" or options.orders == 1:
+        return []
+    messages = []
+    for index, medium in enumerate(media):
+        if not medium.is_bounded or medium_orders(options, index) < 2:
+            continue
+        try:
+            message = _range_message(medium, options.grid)
+        except (jax.errors.ConcretizationTypeError, jax.errors.TracerArrayConversionError):
+            return []
+        if message:
+            messages.append(f"media[{index}] ({type(medium).__name__}): {message}")
+    return messages
+
+
+def _range_message(medium, grid) -> str:
+    ((beta, absorption, phase),) = medium.components()
+    beta = np.asarray(beta, float)
+    absorption = np.asarray(absorption, float)
+    moments = np.asarray(phase_legendre_coefficients(phase, jnp.float32, degree=SH_DEGREE + 1), float)
+    g = float(4.0 * math.pi * moments[1] / 3.0)
+    forward = float(np.clip(4.0 * math.pi * moments[SH_DEGREE + 1] / (2 * SH_DEGREE + 3), 0.0,
+                            MAX_FORWARD_FRACTION))
+    rho = float(np.asarray(medium.rho))
+    peak = rho
+    if medium.is_heterogeneous:  # the densest node (a voxel's average is at most that)
+        peak = rho * float(np.max(np.asarray(medium.density, float)))
+        rho = rho * float(np.mean(np.asarray(medium.density, float)))
+    size = np.asarray(medium.box_max, float) - np.asarray(medium.box_min, float)
+    extinction = beta + absorption
+    voxel = float(np.max((beta * (1.0 - forward) + absorption) * peak) * np.max(size) / grid)
+    albedo = float(np.max(np.where(extinction > 0, beta / np.where(extinction > 0, extinction, 1.0), 0.0)))
+    if voxel <= MAX_VOXEL_OPTICAL_THICKNESS and g <= MAX_MEAN_COSINE:
+        return ""
+    tau = float(np.max(extinction) * rho)
+    across = f"{tau * np.min(size):.3g}" if np.min(size) == np.max(size) else \
+        f"{tau * np.min(size):.3g}–{tau * np.max(size):.3g}"
+    return (f"the segmented multiple scattering is outside the range where it is accurate (box τ {across} "
+            f"across its sides, the largest channel, albedo {albedo:.3g}, g {round(g, 2) + 0.0:.2f}; voxels of δ-M "
+            f"scaled τ {voxel:.3g} on the {grid}³ grid): "
+            f"validated for voxels of τ ≤ {MAX_VOXEL_OPTICAL_THICKNESS:g} and g ≤ {MAX_MEAN_COSINE:g}, beyond "
+            f"them expect errors well above 5% (docs/multiple_scattering.md); a finer render.multiple.grid "
+            f"thins the voxels")
 
 
 def serves_region(medium, light) -> bool:
@@ -553,9 +645,9 @@ def _interpolate(values, grid, medium, points):
 def _light_order_one(voxels, media, light, p_k, medium, forward_beta):
     r"""Order 1 at the voxel centres for one light: coefficients (N, K, c) of
     $E\,T'\,p'(\boldsymbol\omega\cdot\mathbf a)$, a the light's propagation direction at the voxel, T' its
-    transmittance with this medium's extinction δ-M scaled (`_scaled_light`); for a `FogRegion` their mean
-    over `REGION_SUBVOXEL`³ points of the voxel (its edge cuts the voxels)."""
-    n_sub = REGION_SUBVOXEL if medium.confined else 1  # 1: the centre alone
+    transmittance with this medium's extinction δ-M scaled (`_scaled_light`), their mean over
+    `ORDER_ONE_SUBVOXEL`³ points of the voxel (a `FogRegion`: `REGION_SUBVOXEL`³, its edge cuts the voxels)."""
+    n_sub = REGION_SUBVOXEL if medium.confined else ORDER_ONE_SUBVOXEL
     f = (np.arange(n_sub) + 0.5) / n_sub - 0.5
     sub = np.stack(np.meshgrid(f, f, f, indexing="ij"), axis=-1).reshape(-1, 3)
     points = voxels.centres[:, None, :] + jnp.asarray(sub, voxels.spacing.dtype) * voxels.spacing  # (N, S, 3)
@@ -783,6 +875,11 @@ def build_medium(index, medium, media, scene, options, orders, lights=None) -> S
         gather = _gather_operator(voxels, sigma_s, sigma_t, extinction, p_k, chi_k, stencil)
     else:
         gather = _convolution_operator(voxels, sigma_s, sigma_t, extinction, p_k, chi_k, stencil)
+    albedo = scaled_beta / jnp.where(extinction > 0, extinction, 1.0)
+    gather, rescattered = _energy_conserving(gather, albedo * (1.0 - escape_probability(voxels, medium, extinction)))
+    dense_tail = options.tail and voxels.centres.shape[0] <= DENSE_TAIL_VOXELS
+    if dense_tail:
+        propagate = _isotropic_tail(voxels, medium, scaled_beta, absorption, chi_k, stencil)
     cells = VIEW_UPSAMPLING * options.grid
     fine = _fine_centres(medium, cells)
     to_camera = scene.camera.position - fine
@@ -801,7 +898,14 @@ def build_medium(index, medium, media, scene, options, orders, lights=None) -> S
             s = gather(s)
             total = total + s
         if options.tail and previous is not None:
-            total = total + _geometric_tail(s, previous, sigma_s)
+            tail = _geometric_tail(s, previous, sigma_s, jnp.max(rescattered, axis=0))
+            if dense_tail:
+                # The isotropic part of the orders beyond the last summed exactly (`_isotropic_tail`), from one
+                # more order: the geometric tail assumes the last order's shape, which in a thick box is still
+                # far from the slowest mode (the light has not yet reached the middle).
+                following = gather(s)
+                tail = tail.at[:, 0, :].set(following[:, 0, :] + propagate(following[:, 0, :]))
+            total = total + tail
     fine_total = _upsample(total.reshape(total.shape[0], -1), options.grid, cells, dtype).reshape(
         (-1,) + total.shape[1:])
     fine_total = fine_total * (1.0 - forward)
@@ -863,15 +967,165 @@ def _fine_centres(medium, cells):
     return medium.box_min + (jnp.asarray(index, medium.box_min.dtype) + 0.5) * spacing
 
 
-def _geometric_tail(last, previous, sigma_s):
+def _geometric_tail(last, previous, sigma_s, bound):
     r"""Orders beyond the last computed one, as the geometric series of its ratio to the one before:
     $s_V\,r/(1 - r)$, $r = E_V/E_{V-1}$ per channel, $E_v = \sum_i\sigma_s(i)\,s^v_0(i)$ (the orders'
     scattered power). High orders converge to the medium's slowest-decaying mode, so their shape is the last
-    order's and their ratio settles; r is capped at `MAX_TAIL_RATIO`."""
+    order's and their ratio settles (from below: the early orders, nearer the lit faces, escape more).
+
+    r is capped at `bound` (c,), the largest fraction of any voxel's emission that the operator scatters
+    again, $\max_j\varpi'(1 - P_{esc}(j))$ (`_energy_conserving`): the operator's column sums, which bound
+    its spectral radius in the scattered-power norm (a power iteration cannot grow faster), and at
+    `MAX_TAIL_RATIO`."""
     energy_last = jnp.sum(sigma_s * last[:, 0, :], axis=0)
     energy_previous = jnp.sum(sigma_s * previous[:, 0, :], axis=0)
-    ratio = jnp.clip(energy_last / jnp.where(energy_previous > 0, energy_previous, 1.0), 0.0, MAX_TAIL_RATIO)
+    cap = jnp.minimum(bound, MAX_TAIL_RATIO)
+    ratio = jnp.clip(energy_last / jnp.where(energy_previous > 0, energy_previous, 1.0), 0.0, cap)
     return last * (ratio / (1.0 - ratio))
+
+
+def escape_probability(voxels, medium, extinction):
+    r"""(N, c): the probability that light emitted isotropically and uniformly over voxel i leaves the medium's
+    box uncollided, $\frac{1}{4\pi}\int d\Omega\,\langle e^{-\tau(\mathbf x, \boldsymbol\omega)}\rangle_{\mathbf x
+    \in i}$, τ the column of `extinction` (m⁻¹ per unit density: the δ-M scaled one) from x to the box's face
+    along ω: `ESCAPE_NODES`³ Gauss points × `ESCAPE_DIRECTIONS` directions; a grid fog's column averages the
+    voxel densities at `ESCAPE_COLUMN_POINTS` points on the segment (nearest voxel, as `_Voxels.columns`)."""
+    dtype = voxels.spacing.dtype
+    x, w = np.polynomial.legendre.leggauss(ESCAPE_NODES)
+    sub = np.stack(np.meshgrid(x, x, x, indexing="ij"), axis=-1).reshape(-1, 3) * 0.5
+    sub_w = np.prod(np.stack(np.meshgrid(w, w, w, indexing="ij"), axis=-1).reshape(-1, 3) * 0.5, axis=-1)
+    i = np.arange(ESCAPE_DIRECTIONS) + 0.5
+    z = 1.0 - 2.0 * i / ESCAPE_DIRECTIONS
+    r = np.sqrt(1.0 - z * z)
+    phi = math.pi * (1.0 + math.sqrt(5.0)) * i
+    directions = np.stack([r * np.cos(phi), r * np.sin(phi), z], axis=-1)  # no component exactly 0
+    inverse = jnp.asarray(1.0 / directions, dtype)  # (D, 3)
+    directions = jnp.asarray(directions, dtype)
+    points = voxels.centres[:, None, :] + jnp.asarray(sub, dtype) * voxels.spacing  # (N, Q, 3)
+    t_a = (medium.box_min - points[:, :, None, :]) * inverse
+    t_b = (medium.box_max - points[:, :, None, :]) * inverse
+    t_exit = jnp.maximum(jnp.min(jnp.maximum(t_a, t_b), axis=-1), 0.0)  # (N, Q, D)
+    if voxels.heterogeneous:
+        fractions = jnp.asarray((np.arange(ESCAPE_COLUMN_POINTS) + 0.5) / ESCAPE_COLUMN_POINTS, dtype)
+
+        def mean_density(block):  # (Q, 3) points, (Q, D) exits → (Q, D)
+            at, exits = block
+            along = at[:, None, None, :] + (exits[:, :, None] * fractions)[..., None] * directions[None, :, None, :]
+            cells = jnp.clip(jnp.floor((along - voxels.centres[0] + 0.5 * voxels.spacing) / voxels.spacing), 0,
+                             voxels.grid - 1).astype(jnp.int32)
+            return jnp.mean(voxels.density[voxels.flat(cells)], axis=-1)
+
+        column = jax.lax.map(mean_density, (points, t_exit)) * t_exit
+    else:
+        column = voxels.density[0] * t_exit
+    uncollided = jnp.mean(jnp.exp(-column[..., None] * extinction), axis=2)  # (N, Q, c)
+    return jnp.einsum("nqc,q->nc", uncollided, jnp.asarray(sub_w, dtype))
+
+
+def _isotropic_tail(voxels, medium, scaled_beta, absorption, chi_k, stencil):
+    r"""The map $r \mapsto \sum_{k\ge1} A^k r = (I - A)^{-1}A\,r$ (N, c) → (N, c) on the isotropic part of an
+    order, A the gather's isotropic block (the l = 0 → l = 0 terms: $p_0\,\sigma_s(j)T_{ij}K_{ij}$ and the own
+    ball) in the similarity-scaled medium $\sigma_s^* = (1 - g')\sigma_s'$, $\sigma_t^* = \sigma_t' - g'\sigma_s'$
+    (g' the δ-M scaled phase's mean cosine), energy-conserving as the gather (`_energy_conserving`). A dense
+    solve per channel (N ≤ `DENSE_TAIL_VOXELS`); traced in β, g, ρ, its cost fixed by the grid.
+
+    Why: high orders are nearly isotropic, and an isotropic medium of the transport coefficient carries their
+    scalar flux as the anisotropic one does (the similarity relation behind diffusion's σ_tr); the full
+    operator's orders would be needed in their hundreds in a box tens of mean free paths thick, where the
+    light scattered V times has not reached the middle and the geometric tail, which keeps the last order's
+    shape, leaves it dark (a camera at the centre of an albedo-1 box of τ 20: 6% of the path tracer).
+    $I - A$ is invertible: A's column sums are $\varpi^*(1 - P^*_{esc}) < 1$."""
+    g_scaled = chi_k[1]  # χ'_1
+    sigma_scaled = (1.0 - g_scaled) * scaled_beta
+    extinction = sigma_scaled + absorption
+    n = voxels.centres.shape[0]
+    centres = voxels.centres
+    offset = centres[:, None, :] - centres[None, :, :]
+    distance = jnp.sqrt(jnp.sum(offset * offset, axis=-1))
+    cells = voxels.index
+    squared = np.sum((cells[:, None, :] - cells[None, :, :]) ** 2, axis=-1)
+    keep = squared > 0
+    if stencil is not None:
+        keep &= squared <= np.max(np.sum(np.asarray(stencil) ** 2, axis=-1))
+    keep = jnp.asarray(keep)
+    distance_safe = jnp.where(keep, distance, 1.0)
+    if voxels.heterogeneous:
+        receivers = jnp.arange(n, dtype=jnp.int32)
+        sources = jnp.arange(n, dtype=jnp.int32)
+        column = jax.vmap(lambda i, d: voxels.columns(i, sources, d))(receivers, distance_safe)
+    else:
+        column = voxels.density[0] * distance_safe
+    kernel = jnp.where(keep, ball_kernel(distance_safe, voxels.radius), 0.0) / (4.0 * math.pi)
+    sigma_s = voxels.density[:, None] * sigma_scaled[None, :]  # (N, c)
+    sigma_t = voxels.density[:, None] * extinction[None, :]
+    # A = S diag(d): S (c, N, N) symmetric (receiver i, source j: p₀T_ijK_ij, and the own ball's a·(1 − e^{−σ_t a})/
+    # (σ_t a) on the diagonal), d (N, c) the sources' σ_s times the energy-conserving scale.
+    symmetric = jnp.moveaxis(jnp.exp(-column[..., None] * extinction) * kernel[..., None], -1, 0)
+    own = voxels.radius * segment_mean_transmittance(sigma_t * voxels.radius)  # (N, c)
+    symmetric = symmetric + jnp.moveaxis(own, -1, 0)[:, :, None] * jnp.eye(n, dtype=symmetric.dtype)
+    albedo = sigma_scaled / jnp.where(extinction > 0, extinction, 1.0)
+    rescattered = albedo * (1.0 - escape_probability(voxels, medium, extinction))
+    discrete = jnp.einsum("cij,jc->ic", symmetric, sigma_s)  # row sums = the column sums of σ_t (symmetry)
+    scale = jnp.where(discrete > 0, rescattered / jnp.where(discrete > 0, discrete, 1.0), 1.0)
+    root = jnp.sqrt(sigma_s * scale).T  # (c, N): d^{1/2}
+    # Â = d^{1/2} S d^{1/2} is symmetric with eigenvalues below 1 in modulus (A's column sums are), so I − Â is
+    # positive definite: conjugate gradients, a fixed number of iterations (XLA's CPU LU took 0.3–0.9 s for
+    # three 512² systems, CG 10 ms).
+    hat = root[:, :, None] * symmetric * root[:, None, :]
+
+    def propagate(r):
+        # y = Σ_{k≥1} A^k r solves y = A(r + y); with u = d^{1/2}(r + y): (I − Â)u = d^{1/2}r and y = S d^{1/2}u.
+        rhs = root * r.T / (1.0 - g_scaled)
+        u = _conjugate_gradients(hat, rhs)
+        return jnp.einsum("cij,cj->ci", symmetric, root * u).T
+
+    return propagate
+
+
+def _conjugate_gradients(hat, rhs):
+    """(c, N): the solution u of (I − Â)u = rhs by `TAIL_CG_ITERATIONS` of conjugate gradients per channel
+    (Â (c, N, N) symmetric, spectral radius < 1), from u = rhs."""
+
+    def product(v):
+        return v - jnp.einsum("cij,cj->ci", hat, v)
+
+    def step(state, _):
+        u, residual, direction, squared = state
+        q = product(direction)
+        curvature = jnp.sum(direction * q, axis=-1)
+        alpha = jnp.where(curvature > 0, squared / jnp.where(curvature > 0, curvature, 1.0), 0.0)
+        u = u + alpha[:, None] * direction
+        residual = residual - alpha[:, None] * q
+        new_squared = jnp.sum(residual * residual, axis=-1)
+        beta = jnp.where(squared > 0, new_squared / jnp.where(squared > 0, squared, 1.0), 0.0)
+        return (u, residual, residual + beta[:, None] * direction, new_squared), None
+
+    residual = rhs - product(rhs)
+    state = (rhs, residual, residual, jnp.sum(residual * residual, axis=-1))
+    (u, _, _, _), _ = jax.lax.scan(step, state, None, length=TAIL_CG_ITERATIONS)
+    return u
+
+
+def _energy_conserving(gather, rescattered):
+    r"""The gather with each source voxel's column scaled so that the fraction of its isotropic emission that
+    is scattered again is `rescattered` (N, c), $\varpi'(1 - P_{esc})$ (`escape_probability`), as in the
+    medium: returns (the scaled map, rescattered).
+
+    Why: the operator sees each receiver from its centre and each source as a ball of the voxel's volume; the
+    balls of neighbouring voxels overlap the receiver's own ball, so near sources are counted twice, and the
+    more so the thicker a voxel and the less cubic. In a 300 × 100 × 100 m box on the 8³ grid (voxels 37.5 ×
+    12.5 × 12.5 m) of albedo 1 and blue σ_t = 0.03 m⁻¹ the unscaled operator scattered 1.15–1.40× the light
+    the medium does, 1.076 of each central voxel's emission (a gain above 1): its orders' ratio tended to
+    0.94 where the medium's is 0.75, and the geometric tail ran away (49× the path tracer). In the 100 m
+    test cube (τ = 3) it was 0.995–1.10×. The scale multiplies the source field before the gather, so each
+    order costs what it did; its column sums are the operator's row sums by the pairs' symmetry (σ_t/σ_s is
+    the same in every voxel)."""
+    size = rescattered.shape[0]
+    k = (SH_DEGREE + 1) ** 2
+    isotropic = jnp.zeros((size, k) + rescattered.shape[1:], rescattered.dtype).at[:, 0, :].set(1.0)
+    discrete = gather(isotropic)[:, 0, :]
+    scale = jnp.where(discrete > 0, rescattered / jnp.where(discrete > 0, discrete, 1.0), 1.0)
+    return (lambda s: gather(scale[:, None, :] * s)), rescattered
 
 
 def build(scene, media, options) -> list:
