@@ -1,0 +1,707 @@
+"""A validation campaign for the multiple-scattering methods (issue 15, item 1).
+
+Scenes no single box can pass by luck: `DRAWN` scenes drawn once, with the fixed seed `SEED` and no redraws,
+from the distribution written in `draw_scenes` (below), the user's measured failing scenes as fixed scenes
+(`fixed_scenes`), and a stress set beyond the distribution (`stress_scenes`). Every scene is a scene document
+(the JSON of docs/scene_file.md) at WIDTH×HEIGHT pixels, 128 samples, supersample 2, float32.
+
+**The distribution** (`draw_scenes`; τ is the optical thickness, the largest channel's where β is coloured):
+
+- 18 *box fogs under a directional light*: the box 100 × 100 × 100/f m with f log-uniform in [1, 4] (cube to
+  4:4:1 slab, z the short axis); τ along the short axis log-uniform in [0.1, 5]; albedo uniform in [0.5, 1];
+  phase HG g ∈ U[−0.3, 0.9] (probability 1/2), Cornette–Shanks g ∈ U[0.5, 0.9] (1/4) or Rayleigh with
+  coloured β ∝ λ⁻⁴ at 680/550/440 nm (1/4); the light's direction uniform on the whole sphere (behind the fog
+  too: the camera then looks toward it); the camera outside (probability 0.7: at 1–1.6× the distance where the
+  box's bounding sphere fills a 50° view, from a direction uniform in elevation −20°…70°, looking at the
+  centre) or inside (0.3: uniform in the inner 80% of the box, looking level ±30°, 60° view);
+- 10 *small boxes with a point or spot light* (probability 1/2 each): the box 20 × 20 × 20/f m, f in [1, 4],
+  τ, albedo, phase as above; the lamp inside the box (probability 0.6, uniform in its inner 60%) or outside
+  (1–2 box sizes from the centre); a point light's range 1.5× the box's diagonal, a spot's half angle
+  U[15°, 45°], its axis toward the box's centre (outside) or random in the lower hemisphere (inside), its range
+  2× the diagonal; the camera outside or inside as above;
+- 6 *height fogs with a lamp*: base 0, scale height U[5, 30] m, a black ground (albedo 0: the path tracer's
+  ground is black) at z = 0; a point or spot light at 2–12 m, range R ∈ U[15, 50] m; τ = σ_t(z = 0)·R
+  log-uniform in [0.1, 5], albedo and phase as above; the camera at 1.5–5 m, 0.8–2 R from the lamp, looking at
+  it;
+- 6 *skies*: plane-parallel (probability 2/3) or spherical earth atmosphere (Rayleigh, Mie, no ozone), haze
+  `mie.rho` log-uniform in [1, 10] (Mie τ 0.005–0.05), Mie phase Cornette–Shanks g ∈ U[0.7, 0.85] or HG
+  g ∈ U[0.6, 0.85], ground albedo U[0, 0.3] for plane-parallel skies and 0 for spherical ones (no reference
+  here lights a spherical planet's ground), the sun at elevation U[3°, 60°], the camera 2 m above the ground,
+  a 40° pinhole at elevation U[5°, 35°], azimuth U[0°, 180°] from the sun.
+
+**References.** Box and height fogs and spherical skies: the project's path tracer (`pathtrace_layers`, all
+orders), run in calls of `CALL_SPP` paths per pixel with fresh seeds, alternating between two independent
+halves, until the noise of the mean estimated from the halves, rms(A − B)/2 / rms((A + B)/2), is below
+`TARGET_NOISE` (or the scene's time cap is reached; the stress set's target is 3%, enough to test its means).
+Plane-parallel skies: DISORT (PythonicDISORT in a separate venv, `benchmarks/multiple_validation_disort.py`),
+when its cached result is there. References are cached one file per scene in
+`benchmarks/results/multiple_validation_refs/` (float32), with the scene's document: a changed scene is rebuilt,
+the others are kept, and `--batch K` builds batch K only, so the set can be built a batch at a time.
+
+**Report** (`--report`): per method (`single`, the default `segmented`, `lut` where `multiple_lut.build` gives
+the scene a source) the relative RMSE against the reference (`tests/helpers.py::relative_rmse`) with the
+reference's noise taken out in quadrature, sqrt(max(e² − n², 0)); its median, 90th percentile and worst over the
+campaign (the drawn scenes), each channel's image-mean bias, and the error against τ, g, albedo and the view
+angle to the light; the fixed and stress scenes separately. `--time` adds each scene's cost: the default
+method's time over single scattering's at 320×180, 128 samples, supersample 1 (median of 3 renders after a
+warm-up). Writes benchmarks/results/multiple_validation.{json,md,png}.
+
+Usage:
+    python benchmarks/multiple_validation.py --list
+    python benchmarks/multiple_validation.py --batch 0 [--batch 1 ...]    # build references
+    python benchmarks/multiple_validation.py --report [--time]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "tests"))
+from helpers import relative_rmse  # noqa: E402  (tests/helpers.py: the one home of relative RMSE)
+
+RESULTS = ROOT / "benchmarks" / "results"
+REFS = RESULTS / "multiple_validation_refs"
+SEED = 15
+DRAWN = 40
+WIDTH, HEIGHT = 32, 24
+SAMPLES = 128
+SUPERSAMPLE = 2
+CALL_SPP = 1024
+TARGET_NOISE = 0.01
+STRESS_NOISE = 0.03
+TIME_CAP_S = 240.0  # per scene; a scene stopped by it reports its (larger) noise
+LAMP_TIME_CAP_S = 150.0  # point and spot lights: the collision estimator's 1/r² has unbounded variance
+STRESS_TIME_CAP_S = 150.0
+BATCH_SIZE = 10
+RAYLEIGH_COLOUR = tuple((440.0 / wavelength) ** 4 for wavelength in (680.0, 550.0, 440.0))  # β ∝ λ⁻⁴, blue 1
+TIME_WIDTH, TIME_HEIGHT, TIME_SAMPLES, TIME_REPEATS = 320, 180, 128, 3
+
+
+# ----------------------------------------------------------------------------------------------------------
+# Scene documents
+
+def _unit(v):
+    v = np.asarray(v, float)
+    return v / np.linalg.norm(v)
+
+
+def _direction(elevation_deg, azimuth_deg):
+    e, a = math.radians(elevation_deg), math.radians(azimuth_deg)
+    return [math.cos(e) * math.cos(a), math.cos(e) * math.sin(a), math.sin(e)]
+
+
+def _render():
+    return {"samples": SAMPLES, "supersample": SUPERSAMPLE, "scattering": "multiple"}
+
+
+def _camera(position, look_at, fov, width=WIDTH, height=HEIGHT):
+    position, look_at = np.asarray(position, float), np.asarray(look_at, float)
+    forward = _unit(look_at - position)
+    up = [0.0, 0.0, 1.0] if abs(forward[2]) < 0.99 else [0.0, 1.0, 0.0]
+    return {"position": [round(float(x), 4) for x in position], "look_at": [round(float(x), 4) for x in look_at],
+            "up": up, "fov_y_deg": fov, "width": width, "height": height}
+
+
+def _phase(kind, g):
+    if kind == "rayleigh":
+        return {"kind": "rayleigh"}
+    return {"kind": kind, "g": round(float(g), 4)}
+
+
+def _coefficients(sigma_t, albedo, kind):
+    if kind == "rayleigh":
+        sigma = [sigma_t * c for c in RAYLEIGH_COLOUR]
+        return [albedo * s for s in sigma], [(1.0 - albedo) * s for s in sigma]
+    return albedo * sigma_t, (1.0 - albedo) * sigma_t
+
+
+def box_scene(size, flat, tau, albedo, kind, g, light, camera, long_axis_tau=False):
+    """A box fog size × size × size/flat centred at the origin; τ along the short axis (or the long one)."""
+    half = np.array([size, size, size / flat]) / 2.0
+    sigma_t = tau / (size if long_axis_tau else size / flat)
+    beta, absorption = _coefficients(sigma_t, albedo, kind)
+    medium = {"kind": "box_fog", "min": [float(-x) for x in half], "max": [float(x) for x in half],
+              "beta": beta, "absorption": absorption, "phase": _phase(kind, g)}
+    return {"camera": camera, "media": [medium], "lights": [light], "render": _render()}
+
+
+def outside_camera(half, elevation_deg, azimuth_deg, distance_factor, fov=50.0):
+    radius = float(np.linalg.norm(half))
+    distance = distance_factor * radius / math.sin(math.radians(fov / 2))
+    return _camera(distance * np.asarray(_direction(elevation_deg, azimuth_deg)), [0.0, 0.0, 0.0], fov)
+
+
+def inside_camera(position, elevation_deg, azimuth_deg, fov=60.0):
+    position = np.asarray(position, float)
+    return _camera(position, position + 10.0 * np.asarray(_direction(elevation_deg, azimuth_deg)), fov)
+
+
+def directional(to_light):
+    return {"kind": "directional", "to_light": [round(float(x), 5) for x in _unit(to_light)],
+            "irradiance": [1.0, 1.0, 1.0]}
+
+
+def point_light(position, range_m, intensity=100.0):
+    return {"kind": "point", "position": [round(float(x), 4) for x in position],
+            "intensity": [intensity] * 3, "range": round(float(range_m), 4)}
+
+
+def spot_light(position, direction, half_angle_deg, range_m, intensity=100.0):
+    return {"kind": "spot", "position": [round(float(x), 4) for x in position],
+            "direction": [round(float(x), 5) for x in _unit(direction)], "half_angle_deg": round(half_angle_deg, 3),
+            "range": round(float(range_m), 4), "intensity": [intensity] * 3}
+
+
+def sky_scene(shape, haze, mie_kind, g, ground_albedo, sun_elevation_deg, view_elevation_deg, view_azimuth_deg,
+              fov=40.0):
+    position = np.array([0.0, 0.0, 2.0])
+    look = position + 1000.0 * np.asarray(_direction(view_elevation_deg, view_azimuth_deg))
+    medium = {"kind": "earth_atmosphere", "shape": shape, "ozone": None, "ground_albedo": round(ground_albedo, 4),
+              "mie": {"rho": round(haze, 4), "phase": _phase(mie_kind, g)}}
+    return {"camera": _camera(position, look, fov), "media": [medium],
+            "lights": [{"kind": "directional", "to_light": _direction(sun_elevation_deg, 0.0)}], "render": _render()}
+
+
+def height_fog_scene(scale_height, tau, albedo, kind, g, lamp_kind, lamp_height, range_m, camera_height,
+                     camera_distance, camera_azimuth_deg, spot_tilt_deg=0.0, half_angle_deg=35.0):
+    sigma_t = tau / range_m
+    beta, absorption = _coefficients(sigma_t, albedo, kind)
+    medium = {"kind": "height_fog", "beta": beta, "absorption": absorption, "base": 0.0,
+              "scale_height": round(scale_height, 4), "phase": _phase(kind, g)}
+    lamp = np.array([0.0, 0.0, lamp_height])
+    if lamp_kind == "point":
+        light = point_light(lamp, range_m)
+    else:
+        light = spot_light(lamp, _direction(-90.0 + spot_tilt_deg, camera_azimuth_deg + 180.0), half_angle_deg,
+                           range_m)
+    a = math.radians(camera_azimuth_deg)
+    position = [camera_distance * math.cos(a), camera_distance * math.sin(a), camera_height]
+    return {"camera": _camera(position, lamp, 60.0), "media": [medium], "lights": [light],
+            "geometry": [{"kind": "ground", "height": 0.0, "albedo": 0.0}], "render": _render()}
+
+
+# ----------------------------------------------------------------------------------------------------------
+# The scene list
+
+def _draw_phase(rng):
+    u = rng.uniform()
+    if u < 0.5:
+        return "hg", float(rng.uniform(-0.3, 0.9))
+    if u < 0.75:
+        return "cornette_shanks", float(rng.uniform(0.5, 0.9))
+    return "rayleigh", None
+
+
+def _draw_camera(rng, half):
+    if rng.uniform() < 0.7:
+        return "outside", outside_camera(half, rng.uniform(-20, 70), rng.uniform(0, 360), rng.uniform(1.0, 1.6))
+    position = rng.uniform(-0.8, 0.8, 3) * half
+    return "inside", inside_camera(position, rng.uniform(-30, 30), rng.uniform(0, 360))
+
+
+def _random_unit(rng):
+    z = rng.uniform(-1, 1)
+    a = rng.uniform(0, 2 * math.pi)
+    s = math.sqrt(1 - z * z)
+    return np.array([s * math.cos(a), s * math.sin(a), z])
+
+
+def draw_scenes():
+    """The campaign's drawn scenes: (name, parameters, document), drawn once from `SEED`, never redrawn."""
+    rng = np.random.default_rng(SEED)
+    scenes = []
+    for i in range(18):
+        flat = float(np.exp(rng.uniform(0, math.log(4))))
+        tau = float(np.exp(rng.uniform(math.log(0.1), math.log(5))))
+        albedo = float(rng.uniform(0.5, 1.0))
+        kind, g = _draw_phase(rng)
+        to_light = _random_unit(rng)
+        half = np.array([50.0, 50.0, 50.0 / flat])
+        where, camera = _draw_camera(rng, half)
+        doc = box_scene(100.0, flat, tau, albedo, kind, g, directional(to_light), camera)
+        scenes.append((f"box{i:02d}", dict(family="box", flat=flat, tau=tau, albedo=albedo, phase=kind, g=g,
+                                          camera=where, light="directional"), doc))
+    for i in range(10):
+        flat = float(np.exp(rng.uniform(0, math.log(4))))
+        tau = float(np.exp(rng.uniform(math.log(0.1), math.log(5))))
+        albedo = float(rng.uniform(0.5, 1.0))
+        kind, g = _draw_phase(rng)
+        half = np.array([10.0, 10.0, 10.0 / flat])
+        diagonal = 2 * float(np.linalg.norm(half))
+        lamp_kind = "point" if rng.uniform() < 0.5 else "spot"
+        inside = rng.uniform() < 0.6
+        if inside:
+            lamp = rng.uniform(-0.6, 0.6, 3) * half
+            axis = _random_unit(rng)
+            axis[2] = -abs(axis[2])
+        else:
+            lamp = _random_unit(rng) * rng.uniform(1.0, 2.0) * 20.0
+            axis = -lamp
+        if lamp_kind == "point":
+            light = point_light(lamp, 1.5 * diagonal)
+        else:
+            light = spot_light(lamp, axis, float(rng.uniform(15, 45)), 2.0 * diagonal)
+        where, camera = _draw_camera(rng, half)
+        doc = box_scene(20.0, flat, tau, albedo, kind, g, light, camera)
+        scenes.append((f"lamp{i:02d}", dict(family="box_lamp", flat=flat, tau=tau, albedo=albedo, phase=kind, g=g,
+                                           camera=where, light=lamp_kind, lamp="inside" if inside else "outside"),
+                       doc))
+    for i in range(6):
+        scale_height = float(rng.uniform(5, 30))
+        tau = float(np.exp(rng.uniform(math.log(0.1), math.log(5))))
+        albedo = float(rng.uniform(0.5, 1.0))
+        kind, g = _draw_phase(rng)
+        lamp_kind = "point" if rng.uniform() < 0.5 else "spot"
+        lamp_height = float(rng.uniform(2, 12))
+        range_m = float(rng.uniform(15, 50))
+        camera_height = float(rng.uniform(1.5, 5))
+        distance = float(rng.uniform(0.8, 2.0)) * range_m
+        azimuth = float(rng.uniform(0, 360))
+        tilt = float(rng.uniform(0, 40))
+        half_angle = float(rng.uniform(20, 50))
+        doc = height_fog_scene(scale_height, tau, albedo, kind, g, lamp_kind, lamp_height, range_m, camera_height,
+                               distance, azimuth, tilt, half_angle)
+        scenes.append((f"hfog{i:02d}", dict(family="height_fog_lamp", tau=tau, albedo=albedo, phase=kind, g=g,
+                                           scale_height=scale_height, light=lamp_kind, camera="outside"), doc))
+    for i in range(6):
+        shape = "plane_parallel" if rng.uniform() < 2 / 3 else "sphere"
+        haze = float(np.exp(rng.uniform(0, math.log(10))))
+        mie_kind = "cornette_shanks" if rng.uniform() < 0.5 else "hg"
+        g = float(rng.uniform(0.7, 0.85) if mie_kind == "cornette_shanks" else rng.uniform(0.6, 0.85))
+        ground = float(rng.uniform(0, 0.3)) if shape == "plane_parallel" else 0.0
+        sun = float(rng.uniform(3, 60))
+        view_el, view_az = float(rng.uniform(5, 35)), float(rng.uniform(0, 180))
+        doc = sky_scene(shape, haze, mie_kind, g, ground, sun, view_el, view_az)
+        scenes.append((f"sky{i:02d}", dict(family="sky", shape=shape, haze=haze, tau=0.0048 * haze, albedo=None,
+                                          phase="mie_" + mie_kind, g=g, ground_albedo=ground, sun_elevation=sun,
+                                          camera="outside", light="directional"), doc))
+    assert len(scenes) == DRAWN
+    return scenes
+
+
+def fixed_scenes():
+    """The user's measured failing scenes (issue 15), one each."""
+    out = []
+    # (1) camera outside a box looking toward the sun behind it, HG 0.8, τ 3.
+    half = np.array([50.0, 50.0, 50.0])
+    camera = outside_camera(half, 10.0, 200.0, 1.2)
+    to_light = -np.asarray(_direction(10.0, 200.0)) + np.array([0.0, 0.0, 0.15])
+    out.append(("fixed_toward_sun_hg08", dict(family="box", flat=1.0, tau=3.0, albedo=1.0, phase="hg", g=0.8,
+                                             camera="outside", light="directional"),
+                box_scene(100.0, 1.0, 3.0, 1.0, "hg", 0.8, directional(to_light), camera)))
+    # (2) a spot light inside a small box, CS 0.5, τ 1; a point light in a small box, HG 0.3, τ 1.
+    half = np.array([10.0, 10.0, 10.0])
+    camera = outside_camera(half, 20.0, 250.0, 1.1)
+    out.append(("fixed_spot_small_box_cs05", dict(family="box_lamp", flat=1.0, tau=1.0, albedo=0.9,
+                                                 phase="cornette_shanks", g=0.5, camera="outside", light="spot",
+                                                 lamp="inside"),
+                box_scene(20.0, 1.0, 1.0, 0.9, "cornette_shanks", 0.5,
+                          spot_light([0.0, 0.0, 8.0], [0.2, 0.1, -1.0], 30.0, 30.0), camera)))
+    out.append(("fixed_point_small_box_hg03", dict(family="box_lamp", flat=1.0, tau=1.0, albedo=0.9, phase="hg",
+                                                  g=0.3, camera="outside", light="point", lamp="inside"),
+                box_scene(20.0, 1.0, 1.0, 0.9, "hg", 0.3, point_light([2.0, -3.0, 1.0], 40.0), camera)))
+    # (3) camera inside a coloured Rayleigh haze, albedo 1, blue τ 3 across the short side, 9 across the long.
+    camera = inside_camera([20.0, -30.0, 5.0], 5.0, 60.0, 60.0)
+    out.append(("fixed_inside_rayleigh_haze", dict(family="box", flat=3.0, tau=3.0, albedo=1.0, phase="rayleigh",
+                                                  g=None, camera="inside", light="directional"),
+                box_scene(300.0, 3.0, 3.0, 1.0, "rayleigh", None, directional(_direction(35.0, 120.0)), camera)))
+    # (4) HG 0.9 4:4:1 slab seen toward a low sun; a thick τ 10 albedo 0.95 CS cube lit from the side.
+    half = np.array([50.0, 50.0, 12.5])
+    camera = outside_camera(half, 15.0, 180.0, 1.1)
+    out.append(("fixed_slab_hg09_low_sun", dict(family="box", flat=4.0, tau=1.0, albedo=0.95, phase="hg", g=0.9,
+                                               camera="outside", light="directional"),
+                box_scene(100.0, 4.0, 1.0, 0.95, "hg", 0.9, directional(_direction(8.0, 10.0)), camera)))
+    half = np.array([50.0, 50.0, 50.0])
+    camera = outside_camera(half, 15.0, 270.0, 1.2)
+    out.append(("fixed_thick_cs_cube_side", dict(family="box", flat=1.0, tau=10.0, albedo=0.95,
+                                                phase="cornette_shanks", g=0.7, camera="outside",
+                                                light="directional"),
+                box_scene(100.0, 1.0, 10.0, 0.95, "cornette_shanks", 0.7, directional([1.0, 0.0, 0.05]), camera)))
+    # (5) Rayleigh fog with coloured β (blue τ 2), camera outside; CS 0.7, camera inside a flat box.
+    camera = outside_camera(half, 20.0, 300.0, 1.2)
+    out.append(("fixed_rayleigh_coloured", dict(family="box", flat=1.0, tau=2.0, albedo=0.9, phase="rayleigh",
+                                               g=None, camera="outside", light="directional"),
+                box_scene(100.0, 1.0, 2.0, 0.9, "rayleigh", None, directional([0.3, -0.5, 0.8]), camera)))
+    camera = inside_camera([-20.0, 10.0, 0.0], 0.0, 30.0, 60.0)
+    out.append(("fixed_inside_flat_cs07", dict(family="box", flat=4.0, tau=2.0, albedo=0.95,
+                                              phase="cornette_shanks", g=0.7, camera="inside", light="directional"),
+                box_scene(100.0, 4.0, 2.0, 0.95, "cornette_shanks", 0.7, directional(_direction(50.0, 0.0)),
+                          camera)))
+    # (6) plane-parallel hazy sky, HG 0.7 Mie τ ≈ 0.05, over a ground of albedo 0.3 (DISORT reference).
+    out.append(("fixed_sky_ground03", dict(family="sky", shape="plane_parallel", haze=10.4, tau=0.05, albedo=None,
+                                          phase="mie_hg", g=0.7, ground_albedo=0.3, sun_elevation=30.0,
+                                          camera="outside", light="directional"),
+                sky_scene("plane_parallel", 10.4, "hg", 0.7, 0.3, 30.0, 10.0, 40.0)))
+    return out
+
+
+def stress_scenes():
+    """Beyond the distribution: τ up to 20 along the longest axis, albedo 1, g up to 0.95."""
+    out = []
+    for i, (flat, tau, kind, g, elevation) in enumerate(((1.0, 20.0, "hg", 0.95, 60.0), (4.0, 20.0, "hg", 0.5, 30.0),
+                                                         (2.0, 20.0, "cornette_shanks", 0.9, 80.0),
+                                                         (1.0, 12.0, "rayleigh", None, 40.0))):
+        half = np.array([50.0, 50.0, 50.0 / flat])
+        camera = outside_camera(half, 25.0, 250.0 + 30 * i, 1.2)
+        out.append((f"stress{i}", dict(family="box", flat=flat, tau=tau, tau_axis="long", albedo=1.0, phase=kind,
+                                       g=g, camera="outside", light="directional"),
+                    box_scene(100.0, flat, tau, 1.0, kind, g, directional(_direction(elevation, 30.0 + 50 * i)),
+                              camera, long_axis_tau=True)))
+    return out
+
+
+def all_scenes():
+    """Every scene with its batch: 0 the fixed scenes, 1–4 the drawn ones (10 each), 5 the stress set."""
+    listing = [(0, *s, "fixed") for s in fixed_scenes()]
+    for index, scene in enumerate(draw_scenes()):
+        listing.append((1 + index // BATCH_SIZE, *scene, "drawn"))
+    listing += [(5, *s, "stress") for s in stress_scenes()]
+    return [dict(batch=b, name=n, params=p, document=d, group=grp) for b, n, p, d, grp in listing]
+
+
+def reference_kind(scene):
+    medium = scene["document"]["media"][0]
+    if medium["kind"] == "earth_atmosphere" and medium["shape"] == "plane_parallel":
+        return "disort"
+    return "pathtrace"
+
+
+def view_angle_deg(document):
+    """The angle between the camera's forward direction and the direction toward the (first) light."""
+    camera = document["camera"]
+    position = np.asarray(camera["position"], float)
+    forward = _unit(np.asarray(camera["look_at"], float) - position)
+    light = document["lights"][0]
+    if light["kind"] == "directional":
+        toward = _unit(light["to_light"])
+    else:
+        toward = _unit(np.asarray(light["position"], float) - position)
+    return math.degrees(math.acos(float(np.clip(forward @ toward, -1, 1))))
+
+
+# ----------------------------------------------------------------------------------------------------------
+# References
+
+def _canonical(document):
+    return json.dumps(document, sort_keys=True)
+
+
+def load_reference(name, document):
+    """The cached reference of a scene if it is there and was built for this very document, else None."""
+    path = REFS / f"{name}.npz"
+    if not path.exists():
+        return None
+    data = np.load(path)
+    if str(data["document"]) != _canonical(document):
+        return None
+    return {k: data[k] for k in data.files}
+
+
+def halves_noise(a, b):
+    mean = 0.5 * (a + b)
+    return float(np.sqrt(np.mean((a - b) ** 2)) / 2.0 / np.sqrt(np.mean(mean ** 2)))
+
+
+def build_pathtrace_reference(scene):
+    import jax
+    import jax.numpy as jnp
+
+    import scatter_jax as sj
+    from scatter_jax.integrate._pathtrace import pathtrace_layers
+
+    document = scene["document"]
+    atmosphere = document["media"][0]["kind"] == "earth_atmosphere"
+    dtype = jnp.float64 if atmosphere else jnp.float32
+    if atmosphere:
+        jax.config.update("jax_enable_x64", True)
+    loaded = sj.load_scene(document, dtype=dtype)
+    stress = scene["group"] == "stress"
+    target = STRESS_NOISE if stress else TARGET_NOISE
+    lamp = document["lights"][0]["kind"] != "directional"
+    cap = STRESS_TIME_CAP_S if stress else LAMP_TIME_CAP_S if lamp else TIME_CAP_S
+    sums = [0.0, 0.0]
+    calls = [0, 0]
+    truncated = 0.0
+    start = time.perf_counter()
+    noise = float("inf")
+    seed = 1000
+    while True:
+        for half in (0, 1):
+            layers = pathtrace_layers(loaded, CALL_SPP, supersample=SUPERSAMPLE, seed=seed)
+            seed += 1
+            sums[half] = sums[half] + np.asarray(layers["radiance"], np.float64)
+            truncated += float(np.sum(np.asarray(layers["truncated"])))
+            calls[half] += 1
+        a, b = sums[0] / calls[0], sums[1] / calls[1]
+        noise = halves_noise(a, b)
+        elapsed = time.perf_counter() - start
+        print(f"  {scene['name']}: {sum(calls) * CALL_SPP} spp, noise {noise:.4f}, {elapsed:.0f} s", flush=True)
+        if (noise < target and calls[0] >= 2) or elapsed > cap:
+            break
+    spp = sum(calls) * CALL_SPP
+    return {"radiance": (0.5 * (a + b)).astype(np.float32), "half_a": a.astype(np.float32),
+            "half_b": b.astype(np.float32), "noise": np.array(noise), "spp": np.array(spp),
+            "seconds": np.array(time.perf_counter() - start), "truncated": np.array(truncated),
+            "source": np.array("pathtrace")}
+
+
+def build_references(batches, names=None):
+    REFS.mkdir(parents=True, exist_ok=True)
+    for scene in all_scenes():
+        if scene["batch"] not in batches or (names and scene["name"] not in names):
+            continue
+        if reference_kind(scene) != "pathtrace":
+            print(f"{scene['name']}: a DISORT reference (benchmarks/multiple_validation_disort.py)")
+            continue
+        if load_reference(scene["name"], scene["document"]) is not None:
+            print(f"{scene['name']}: cached")
+            continue
+        print(f"{scene['name']} (batch {scene['batch']}): {scene['params']}", flush=True)
+        result = build_pathtrace_reference(scene)
+        np.savez_compressed(REFS / f"{scene['name']}.npz", document=np.array(_canonical(scene["document"])),
+                            **result)
+
+
+# ----------------------------------------------------------------------------------------------------------
+# The methods and the report
+
+def render_scene(document, method, **overrides):
+    import jax.numpy as jnp
+
+    import scatter_jax as sj
+
+    scene = sj.load_scene(document, dtype=jnp.float32)
+    options = dict(overrides)
+    if method == "single":
+        options["scattering"] = "single"
+    elif method == "lut":
+        options["multiple"] = {"method": "lut"}
+    return sj.render(scene, **options)
+
+
+def lut_serves(document):
+    """Whether Hillaire's LUT gives this scene's bounded fog a source (as benchmarks/multiple_error.py)."""
+    import jax.numpy as jnp
+
+    import scatter_jax as sj
+    from scatter_jax.multiple import _lut as multiple_lut
+
+    if document["media"][0]["kind"] not in ("box_fog", "grid_fog"):
+        return False
+    scene = sj.scene.with_render_options(sj.load_scene(document, dtype=jnp.float32), multiple={"method": "lut"})
+    media = tuple(medium.prepare() for medium in scene.media)
+    return bool(multiple_lut.build(scene, media, scene.options.multiple))
+
+
+def corrected(error, noise):
+    return float(math.sqrt(max(error * error - noise * noise, 0.0)))
+
+
+def evaluate(scene, reference):
+    document = scene["document"]
+    methods = ["single", "segmented"] + (["lut"] if lut_serves(document) else [])
+    row = {"name": scene["name"], "group": scene["group"], "batch": scene["batch"], "params": scene["params"],
+           "view_angle_deg": view_angle_deg(document), "reference": str(reference["source"]),
+           "reference_noise": float(reference["noise"]), "reference_spp": int(reference.get("spp", 0)),
+           "reference_seconds": float(reference.get("seconds", 0.0)), "error": {}, "raw_error": {},
+           "channel_bias": {}, "finite": {}}
+    ref = np.asarray(reference["radiance"], np.float64)
+    for method in methods:
+        image = np.asarray(render_scene(document, method), np.float64)
+        raw = relative_rmse(image, ref)
+        row["raw_error"][method] = raw
+        row["error"][method] = corrected(raw, row["reference_noise"])
+        row["channel_bias"][method] = [float(image[..., c].mean() / ref[..., c].mean() - 1.0) for c in range(3)]
+        row["finite"][method] = bool(np.all(np.isfinite(image)))
+    return row
+
+
+def time_scene(document):
+    """Default method's time over single scattering's at 320×180, 128 samples, supersample 1."""
+    doc = json.loads(json.dumps(document))
+    fov = doc["camera"]["fov_y_deg"]
+    doc["camera"].update(width=TIME_WIDTH, height=TIME_HEIGHT, fov_y_deg=fov)
+    doc["render"].update(samples=TIME_SAMPLES, supersample=1)
+    times = {}
+    for method in ("single", "segmented"):
+        render_scene(doc, method).block_until_ready()
+        samples = []
+        for _ in range(TIME_REPEATS):
+            start = time.perf_counter()
+            render_scene(doc, method).block_until_ready()
+            samples.append(time.perf_counter() - start)
+        times[method] = statistics.median(samples)
+    return times
+
+
+def summarise(rows, method):
+    picked = [r for r in rows if method in r["error"]]
+    errors = np.array([r["error"][method] for r in picked])
+    if not len(errors):
+        return None
+    worst = picked[int(np.argmax(errors))]
+    biases = np.array([r["channel_bias"][method] for r in picked])
+    return {"scenes": len(picked), "median": float(np.median(errors)), "p90": float(np.percentile(errors, 90)),
+            "worst": float(errors.max()), "worst_scene": worst["name"],
+            "channel_bias_median": [float(x) for x in np.median(biases, axis=0)],
+            "channel_bias_worst": [float(biases[np.argmax(np.abs(biases[:, c])), c]) for c in range(3)]}
+
+
+def report(do_time):
+    rows, missing = [], []
+    previous = {}
+    path = RESULTS / "multiple_validation.json"
+    if path.exists():
+        previous = {r["name"]: r for r in json.loads(path.read_text()).get("rows", [])}
+    for scene in all_scenes():
+        reference = load_reference(scene["name"], scene["document"])
+        if reference is None:
+            missing.append(scene["name"])
+            continue
+        row = evaluate(scene, reference)
+        if do_time:
+            row["time_s"] = time_scene(scene["document"])
+            row["cost_ratio"] = row["time_s"]["segmented"] / row["time_s"]["single"]
+        elif "cost_ratio" in previous.get(scene["name"], {}):
+            row["time_s"] = previous[scene["name"]]["time_s"]
+            row["cost_ratio"] = previous[scene["name"]]["cost_ratio"]
+        print(row["name"], {m: round(e, 4) for m, e in row["error"].items()},
+              f"noise {row['reference_noise']:.4f}", row.get("cost_ratio", ""), flush=True)
+        rows.append(row)
+    groups = {}
+    for group in ("drawn", "fixed", "stress"):
+        members = [r for r in rows if r["group"] == group]
+        groups[group] = {m: summarise(members, m) for m in ("single", "segmented", "lut")}
+    ratios = [r["cost_ratio"] for r in rows if "cost_ratio" in r and r["group"] != "stress"]
+    summary = {"seed": SEED, "drawn": DRAWN, "width": WIDTH, "height": HEIGHT, "samples": SAMPLES,
+               "supersample": SUPERSAMPLE, "target_noise": TARGET_NOISE, "missing_references": missing,
+               "reference_cpu_seconds": float(sum(r["reference_seconds"] for r in rows)),
+               "groups": groups, "cost_ratio": ({"median": float(np.median(ratios)), "max": float(np.max(ratios)),
+                                                 "scenes": len(ratios)} if ratios else None),
+               "rows": rows}
+    path.write_text(json.dumps(summary, indent=1))
+    write_markdown(summary)
+    plot(rows)
+
+
+def _fmt(x, digits=3):
+    return "—" if x is None else f"{x:.{digits}f}"
+
+
+def _param_text(p):
+    bits = [p["family"], f"τ {p['tau']:.3g}" + (" (long axis)" if p.get("tau_axis") == "long" else "")]
+    if p.get("albedo") is not None:
+        bits.append(f"albedo {p['albedo']:.2f}")
+    bits.append(p["phase"] + (f" g {p['g']:.2f}" if p.get("g") is not None else ""))
+    if p.get("flat"):
+        bits.append(f"flat {p['flat']:.2f}")
+    if p.get("ground_albedo") is not None:
+        bits.append(f"ground {p['ground_albedo']:.2f}")
+    bits.append(f"camera {p['camera']}, {p['light']}" + (f" ({p['lamp']})" if p.get("lamp") else ""))
+    return ", ".join(bits)
+
+
+def write_markdown(summary):
+    lines = [f"Multiple-scattering validation campaign (benchmarks/multiple_validation.py): relative RMSE against "
+             f"the reference with the reference's noise taken out in quadrature; {summary['width']}×"
+             f"{summary['height']} pixels, {summary['samples']} samples, supersample {summary['supersample']}, "
+             f"float32. References: {summary['reference_cpu_seconds'] / 3600:.2f} CPU-hours of the path tracer "
+             "(one core, AMD EPYC, loaded 2-core machine).", ""]
+    if summary["missing_references"]:
+        lines += [f"Not yet built (no reference; left out below): {', '.join(summary['missing_references'])}.", ""]
+    lines += ["| group | method | scenes | median | 90th pct | worst | worst scene | mean bias R, G, B (median) | "
+              "mean bias R, G, B (worst) |", "|---|---|---|---|---|---|---|---|---|"]
+    for group, methods in summary["groups"].items():
+        for method, s in methods.items():
+            if s is None:
+                continue
+            lines.append(f"| {group} | {method} | {s['scenes']} | {_fmt(s['median'])} | {_fmt(s['p90'])} | "
+                         f"{_fmt(s['worst'])} | {s['worst_scene']} | "
+                         + ", ".join(f"{100 * b:+.1f}%" for b in s["channel_bias_median"]) + " | "
+                         + ", ".join(f"{100 * b:+.1f}%" for b in s["channel_bias_worst"]) + " |")
+    if summary["cost_ratio"]:
+        c = summary["cost_ratio"]
+        lines += ["", f"Cost, segmented / single at {TIME_WIDTH}×{TIME_HEIGHT}, {TIME_SAMPLES} samples, "
+                      f"supersample 1 (median of {TIME_REPEATS} after a warm-up), over {c['scenes']} scenes: "
+                      f"median {c['median']:.2f}×, worst {c['max']:.2f}×."]
+    lines += ["", "| scene | group | parameters | view angle to light | ref. noise | ref. spp | single | segmented | "
+                  "lut | segmented mean bias R, G, B | cost ratio |", "|" + "---|" * 11]
+    for r in summary["rows"]:
+        e = r["error"]
+        lines.append(f"| {r['name']} | {r['group']} | {_param_text(r['params'])} | {r['view_angle_deg']:.0f}° | "
+                     f"{r['reference_noise']:.4f} | {r['reference_spp']} | {_fmt(e.get('single'))} | "
+                     f"{_fmt(e.get('segmented'))} | {_fmt(e.get('lut'))} | "
+                     + ", ".join(f"{100 * b:+.1f}%" for b in r["channel_bias"]["segmented"])
+                     + f" | {_fmt(r.get('cost_ratio'), 2)} |")
+    (RESULTS / "multiple_validation.md").write_text("\n".join(lines) + "\n")
+
+
+def plot(rows):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    axes_spec = [("τ", lambda r: r["params"]["tau"], "log"), ("g", lambda r: r["params"].get("g"), "linear"),
+                 ("albedo", lambda r: r["params"].get("albedo"), "linear"),
+                 ("view angle to the light (°)", lambda r: r["view_angle_deg"], "linear")]
+    fig, axes = plt.subplots(1, 4, figsize=(16, 3.8), sharey=True)
+    markers = {"drawn": "o", "fixed": "s", "stress": "^"}
+    for ax, (label, getter, scale) in zip(axes, axes_spec):
+        for index, method in enumerate(("single", "segmented", "lut")):
+            for group, marker in markers.items():
+                xs, ys = [], []
+                for r in rows:
+                    if r["group"] == group and method in r["error"] and getter(r) is not None:
+                        xs.append(getter(r))
+                        ys.append(max(r["error"][method], 1e-4))
+                ax.scatter(xs, ys, marker=marker, s=14, color=f"C{index}", alpha=0.8,
+                           label=f"{method} ({group})" if label == "τ" else None)
+        ax.set_xscale(scale)
+        ax.set_yscale("log")
+        for level in (0.02, 0.06):
+            ax.axhline(level, color="grey", linewidth=0.7, linestyle=":")
+        ax.set_xlabel(label)
+    axes[0].set_ylabel("relative RMSE vs reference (noise removed)")
+    axes[0].legend(fontsize=6, ncol=1)
+    fig.suptitle("multiple-scattering validation campaign (circles: drawn, squares: fixed, triangles: stress)",
+                 fontsize=9)
+    fig.tight_layout()
+    fig.savefig(RESULTS / "multiple_validation.png", dpi=110)
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--list", action="store_true", help="print the scene list and the cache's state")
+    parser.add_argument("--batch", type=int, action="append", help="build the references of batch K (repeatable)")
+    parser.add_argument("--scene", action="append", help="only these scenes (with --batch)")
+    parser.add_argument("--export-skies", metavar="JSON", help="write the DISORT scenes for "
+                        "benchmarks/multiple_validation_disort.py")
+    parser.add_argument("--report", action="store_true", help="render the methods and write the report")
+    parser.add_argument("--time", action="store_true", help="with --report: measure the cost ratio per scene")
+    args = parser.parse_args()
+    if args.list:
+        for scene in all_scenes():
+            cached = load_reference(scene["name"], scene["document"]) is not None
+            print(scene["batch"], scene["name"], reference_kind(scene), "cached" if cached else "missing",
+                  f"view {view_angle_deg(scene['document']):.0f}°", _param_text(scene["params"]))
+    if args.export_skies:
+        skies = {s["name"]: s["document"] for s in all_scenes() if reference_kind(s) == "disort"}
+        Path(args.export_skies).write_text(json.dumps(skies, indent=1))
+    if args.batch:
+        build_references(set(args.batch), args.scene)
+    if args.report:
+        report(args.time)
+
+
+if __name__ == "__main__":
+    main()
