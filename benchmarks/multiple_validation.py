@@ -42,14 +42,16 @@ the others are kept, and `--batch K` builds batch K only, so the set can be buil
 the scene a source) the relative RMSE against the reference (`tests/helpers.py::relative_rmse`) with the
 reference's noise taken out in quadrature, sqrt(max(e² − n², 0)); its median, 90th percentile and worst over the
 campaign (the drawn scenes), each channel's image-mean bias, and the error against τ, g, albedo and the view
-angle to the light; the fixed and stress scenes separately. `--time` adds each scene's cost: the default
+angle to the light; the fixed and stress scenes separately. `--time` measures each scene's cost: the default
 method's time over single scattering's at 320×180, 128 samples, supersample 1 (median of 3 renders after a
-warm-up). Writes benchmarks/results/multiple_validation.{json,md,png}.
+warm-up), cached in multiple_validation_times.json, which the report reads. `--mitsuba` adds Mitsuba 3
+`volpath` cross-checks of box-fog scenes. Writes benchmarks/results/multiple_validation.{json,md,png}.
 
 Usage:
     python benchmarks/multiple_validation.py --list
     python benchmarks/multiple_validation.py --batch 0 [--batch 1 ...]    # build references
-    python benchmarks/multiple_validation.py --report [--time]
+    python benchmarks/multiple_validation.py --time [--scene NAME ...]   # cost ratios, cached
+    python benchmarks/multiple_validation.py --report
 """
 
 from __future__ import annotations
@@ -471,6 +473,50 @@ def build_references(batches, names=None):
                             **result)
 
 
+MITSUBA_SPP = 16384  # per half; two halves with seeds 0 and 1
+
+
+def build_mitsuba(names=None):
+    """Mitsuba 3 `volpath` (all orders) of the box-fog scenes that have a path-traced reference (or `names`):
+    a cross-check of the references, cached as <name>.mitsuba.npz (box pixel filter: Mitsuba averages over the
+    pixel, the path tracer over its 2×2 stratified sub-pixel rays)."""
+    sys.path.insert(0, str(ROOT / "tests" / "reference"))
+    import drjit
+    from mitsuba_scenes import render_mitsuba
+
+    drjit.set_thread_count(1)  # one core (the machine is shared)
+
+    for scene in all_scenes():
+        if (names and scene["name"] not in names) or scene["document"]["media"][0]["kind"] != "box_fog":
+            continue
+        if load_reference(scene["name"], scene["document"]) is None and not names:
+            continue
+        path = REFS / f"{scene['name']}.mitsuba.npz"
+        if path.exists() and str(np.load(path)["document"]) == _canonical(scene["document"]):
+            continue
+        phase = scene["document"]["media"][0]["phase"]["kind"]
+        start = time.perf_counter()
+        try:
+            image, noise = render_mitsuba(scene["document"], 2 * MITSUBA_SPP, seeds=(0, 1), max_depth=-1,
+                                          tabulate=phase == "cornette_shanks")
+        except ValueError as error:  # a lamp whose range does not hold the box: no Mitsuba counterpart
+            print(f"{scene['name']}: no Mitsuba scene ({error})")
+            continue
+        seconds = time.perf_counter() - start
+        print(f"{scene['name']}: Mitsuba noise {noise:.4f}, {seconds:.0f} s", flush=True)
+        np.savez_compressed(path, document=np.array(_canonical(scene["document"])),
+                            radiance=image.astype(np.float32), noise=np.array(noise), spp=np.array(2 * MITSUBA_SPP),
+                            seconds=np.array(seconds), source=np.array("mitsuba volpath"))
+
+
+def load_mitsuba(name, document):
+    path = REFS / f"{name}.mitsuba.npz"
+    if not path.exists() or str(np.load(path)["document"]) != _canonical(document):
+        return None
+    data = np.load(path)
+    return {k: data[k] for k in data.files}
+
+
 # ----------------------------------------------------------------------------------------------------------
 # The methods and the report
 
@@ -515,8 +561,18 @@ def evaluate(scene, reference):
            "reference_seconds": float(reference.get("seconds", 0.0)), "error": {}, "raw_error": {},
            "channel_bias": {}, "finite": {}}
     ref = np.asarray(reference["radiance"], np.float64)
+    mitsuba = load_mitsuba(scene["name"], document)
+    if mitsuba is not None:
+        other = np.asarray(mitsuba["radiance"], np.float64)
+        both = math.hypot(float(mitsuba["noise"]), row["reference_noise"])
+        row["mitsuba"] = {"noise": float(mitsuba["noise"]), "spp": int(mitsuba["spp"]),
+                          "pathtrace_vs_mitsuba": corrected(relative_rmse(ref, other), both),
+                          "pathtrace_vs_mitsuba_mean": [float(ref[..., c].mean() / other[..., c].mean() - 1)
+                                                        for c in range(3)], "error": {}}
     for method in methods:
         image = np.asarray(render_scene(document, method), np.float64)
+        if mitsuba is not None:
+            row["mitsuba"]["error"][method] = corrected(relative_rmse(image, other), float(mitsuba["noise"]))
         raw = relative_rmse(image, ref)
         row["raw_error"][method] = raw
         row["error"][method] = corrected(raw, row["reference_noise"])
@@ -556,24 +612,43 @@ def summarise(rows, method):
             "channel_bias_worst": [float(biases[np.argmax(np.abs(biases[:, c])), c]) for c in range(3)]}
 
 
-def report(do_time):
-    rows, missing = [], []
-    previous = {}
-    path = RESULTS / "multiple_validation.json"
-    if path.exists():
-        previous = {r["name"]: r for r in json.loads(path.read_text()).get("rows", [])}
+TIMES = RESULTS / "multiple_validation_times.json"
+
+
+def measure_times(names=None):
+    """The cost ratio of the scenes (all, or `names`), merged into multiple_validation_times.json."""
+    times = json.loads(TIMES.read_text()) if TIMES.exists() else {}
     for scene in all_scenes():
+        if names and scene["name"] not in names:
+            continue
+        canonical = _canonical(scene["document"])
+        if scene["name"] in times and times[scene["name"]]["document"] == canonical:
+            continue
+        measured = time_scene(scene["document"])
+        print(f"{scene['name']}: single {measured['single']:.3f} s, segmented {measured['segmented']:.3f} s, "
+              f"ratio {measured['segmented'] / measured['single']:.2f}", flush=True)
+        times[scene["name"]] = {"document": canonical, "time_s": measured}
+        TIMES.write_text(json.dumps(times, indent=1))
+
+
+def report(names=None):
+    rows, missing = [], []
+    times = json.loads(TIMES.read_text()) if TIMES.exists() else {}
+    path = RESULTS / "multiple_validation.json"
+    for scene in all_scenes():
+        if names and scene["name"] not in names:
+            continue
         reference = load_reference(scene["name"], scene["document"])
         if reference is None:
             missing.append(scene["name"])
             continue
+        start = time.perf_counter()
         row = evaluate(scene, reference)
-        if do_time:
-            row["time_s"] = time_scene(scene["document"])
-            row["cost_ratio"] = row["time_s"]["segmented"] / row["time_s"]["single"]
-        elif "cost_ratio" in previous.get(scene["name"], {}):
-            row["time_s"] = previous[scene["name"]]["time_s"]
-            row["cost_ratio"] = previous[scene["name"]]["cost_ratio"]
+        row["evaluation_seconds"] = time.perf_counter() - start
+        timed = times.get(scene["name"])
+        if timed and timed["document"] == _canonical(scene["document"]):
+            row["time_s"] = timed["time_s"]
+            row["cost_ratio"] = timed["time_s"]["segmented"] / timed["time_s"]["single"]
         print(row["name"], {m: round(e, 4) for m, e in row["error"].items()},
               f"noise {row['reference_noise']:.4f}", row.get("cost_ratio", ""), flush=True)
         rows.append(row)
@@ -588,6 +663,9 @@ def report(do_time):
                "groups": groups, "cost_ratio": ({"median": float(np.median(ratios)), "max": float(np.max(ratios)),
                                                  "scenes": len(ratios)} if ratios else None),
                "rows": rows}
+    if names:  # a partial run: print, keep the full report as it is
+        print(json.dumps(groups, indent=1))
+        return
     path.write_text(json.dumps(summary, indent=1))
     write_markdown(summary)
     plot(rows)
@@ -683,11 +761,12 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--list", action="store_true", help="print the scene list and the cache's state")
     parser.add_argument("--batch", type=int, action="append", help="build the references of batch K (repeatable)")
-    parser.add_argument("--scene", action="append", help="only these scenes (with --batch)")
+    parser.add_argument("--scene", action="append", help="only these scenes (with --batch or --report)")
     parser.add_argument("--export-skies", metavar="JSON", help="write the DISORT scenes for "
                         "benchmarks/multiple_validation_disort.py")
+    parser.add_argument("--mitsuba", action="store_true", help="build the Mitsuba cross-checks (box fog)")
     parser.add_argument("--report", action="store_true", help="render the methods and write the report")
-    parser.add_argument("--time", action="store_true", help="with --report: measure the cost ratio per scene")
+    parser.add_argument("--time", action="store_true", help="measure the cost ratio of the scenes (all or --scene), cached in multiple_validation_times.json")
     args = parser.parse_args()
     if args.list:
         for scene in all_scenes():
@@ -699,8 +778,12 @@ def main():
         Path(args.export_skies).write_text(json.dumps(skies, indent=1))
     if args.batch:
         build_references(set(args.batch), args.scene)
+    if args.mitsuba:
+        build_mitsuba(args.scene)
     if args.report:
-        report(args.time)
+        report(args.scene)
+    if args.time:
+        measure_times(args.scene)
 
 
 if __name__ == "__main__":

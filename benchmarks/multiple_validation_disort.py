@@ -16,7 +16,8 @@ layer's phase the scattering-weighted mixture of Rayleigh (χ₂ = 1/10) and the
 Nakajima–Tanaka's intensity correction evaluated at each direction (`NT_cor="eval"`, as Stamnes' DISORT),
 one run per RGB channel. The radiance at the camera (2 m: the optical depth there) is evaluated in each of a
 pixel's supersample×supersample sub-pixel directions of `camera.rays` (pinhole, the same formula) and averaged.
-The stated noise is the discretisation's: the relative RMSE between `STREAMS` and `STREAMS_CHECK` streams.
+The stated noise is the discretisation's: the relative RMSE between `STREAMS` and `STREAMS_CHECK` streams
+(the cached radiance the latter's), or with `--quick` between 24 and `STREAMS` (the radiance `STREAMS`').
 `--check` compares this solver with the cached path-traced references of tests/data/plane_parallel_sky_reference.npz
 (black ground), whose scenes it reruns.
 """
@@ -38,6 +39,7 @@ REFS = ROOT / "benchmarks" / "results" / "multiple_validation_refs"
 LAYERS = 80
 STREAMS = 32
 STREAMS_CHECK = 48
+STREAMS_QUICK = 24  # --quick: the result has STREAMS streams, its stated error the difference from 24
 LEGENDRE = 256
 DEFAULTS = {"planet_radius": 6360e3, "top_radius": 6460e3,
             "rayleigh": {"beta": [5.802e-6, 13.558e-6, 33.1e-6], "scale_height": 8000.0},
@@ -165,7 +167,7 @@ def relative_rmse(a, b):
     return float(np.sqrt(np.mean((a - b) ** 2)) / np.sqrt(np.mean(b ** 2)))
 
 
-def build(path):
+def build(path, quick=False):
     REFS.mkdir(parents=True, exist_ok=True)
     for name, document in json.loads(Path(path).read_text()).items():
         canonical = json.dumps(document, sort_keys=True)
@@ -174,11 +176,12 @@ def build(path):
             print(name, "cached")
             continue
         start = time.perf_counter()
-        image = solve(document)
-        check = solve(document, STREAMS_CHECK)
+        streams = (STREAMS_QUICK, STREAMS) if quick else (STREAMS, STREAMS_CHECK)
+        image = solve(document, streams[0])
+        check = solve(document, streams[1])
         seconds = time.perf_counter() - start
         noise = relative_rmse(image, check)
-        print(f"{name}: {STREAMS} vs {STREAMS_CHECK} streams differ by {noise:.2e}, {seconds:.0f} s", flush=True)
+        print(f"{name}: {streams[0]} vs {streams[1]} streams differ by {noise:.2e}, {seconds:.0f} s", flush=True)
         np.savez_compressed(target, document=np.array(canonical), radiance=check.astype(np.float32),
                             noise=np.array(noise), spp=np.array(0), seconds=np.array(seconds),
                             source=np.array("disort"))
@@ -205,10 +208,11 @@ if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("scenes", nargs="?", help="the JSON of {name: document} from --export-skies")
     parser.add_argument("--check", action="store_true")
+    parser.add_argument("--quick", action="store_true", help="STREAMS streams checked against 24 (not 48)")
     args = parser.parse_args()
     if args.check:
         check()
     if args.scenes:
-        build(args.scenes)
+        build(args.scenes, args.quick)
     if not (args.check or args.scenes):
         sys.exit("nothing to do")
