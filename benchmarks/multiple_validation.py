@@ -84,6 +84,7 @@ TIME_CAP_S = 240.0  # per scene; a scene stopped by it reports its (larger) nois
 LAMP_TIME_CAP_S = 150.0  # point and spot lights: the collision estimator's 1/r² has unbounded variance
 STRESS_TIME_CAP_S = 150.0
 BATCH_SIZE = 10
+INCONCLUSIVE_NOISE = 0.05  # a reference noisier than this is reported but left out of the statistics
 RAYLEIGH_COLOUR = tuple((440.0 / wavelength) ** 4 for wavelength in (680.0, 550.0, 440.0))  # β ∝ λ⁻⁴, blue 1
 TIME_WIDTH, TIME_HEIGHT, TIME_SAMPLES, TIME_REPEATS = 320, 180, 128, 3
 
@@ -476,10 +477,12 @@ def build_references(batches, names=None):
 MITSUBA_SPP = 16384  # per half; two halves with seeds 0 and 1
 
 
-def build_mitsuba(names=None):
-    """Mitsuba 3 `volpath` (all orders) of the box-fog scenes that have a path-traced reference (or `names`):
-    a cross-check of the references, cached as <name>.mitsuba.npz (box pixel filter: Mitsuba averages over the
-    pixel, the path tracer over its 2×2 stratified sub-pixel rays)."""
+def build_mitsuba(names=None, every_box=False):
+    """Mitsuba 3 `volpath` (all orders) of the box-fog scenes that have a path-traced reference (or `names`, or
+    with `every_box` all of them): a cross-check of the references, and the reference of a box-fog scene whose
+    path-traced one is not built yet; cached as <name>.mitsuba.npz (box pixel filter: Mitsuba averages over
+    the pixel, the path tracer over its 2×2 stratified sub-pixel rays). `MITSUBA_SPP` paths per pixel in each
+    of two halves, four times as many if the noise is then above the target (once)."""
     sys.path.insert(0, str(ROOT / "tests" / "reference"))
     import drjit
     from mitsuba_scenes import render_mitsuba
@@ -489,23 +492,29 @@ def build_mitsuba(names=None):
     for scene in all_scenes():
         if (names and scene["name"] not in names) or scene["document"]["media"][0]["kind"] != "box_fog":
             continue
-        if load_reference(scene["name"], scene["document"]) is None and not names:
+        if load_reference(scene["name"], scene["document"]) is None and not (names or every_box):
             continue
         path = REFS / f"{scene['name']}.mitsuba.npz"
         if path.exists() and str(np.load(path)["document"]) == _canonical(scene["document"]):
             continue
         phase = scene["document"]["media"][0]["phase"]["kind"]
         start = time.perf_counter()
+        target = STRESS_NOISE if scene["group"] == "stress" else TARGET_NOISE
+        spp = 2 * MITSUBA_SPP
         try:
-            image, noise = render_mitsuba(scene["document"], 2 * MITSUBA_SPP, seeds=(0, 1), max_depth=-1,
+            image, noise = render_mitsuba(scene["document"], spp, seeds=(0, 1), max_depth=-1,
                                           tabulate=phase == "cornette_shanks")
+            if noise > target:
+                spp *= 4
+                image, noise = render_mitsuba(scene["document"], spp, seeds=(2, 3), max_depth=-1,
+                                              tabulate=phase == "cornette_shanks")
         except ValueError as error:  # a lamp whose range does not hold the box: no Mitsuba counterpart
             print(f"{scene['name']}: no Mitsuba scene ({error})")
             continue
         seconds = time.perf_counter() - start
         print(f"{scene['name']}: Mitsuba noise {noise:.4f}, {seconds:.0f} s", flush=True)
         np.savez_compressed(path, document=np.array(_canonical(scene["document"])),
-                            radiance=image.astype(np.float32), noise=np.array(noise), spp=np.array(2 * MITSUBA_SPP),
+                            radiance=image.astype(np.float32), noise=np.array(noise), spp=np.array(spp),
                             seconds=np.array(seconds), source=np.array("mitsuba volpath"))
 
 
@@ -562,7 +571,7 @@ def evaluate(scene, reference):
            "channel_bias": {}, "finite": {}}
     ref = np.asarray(reference["radiance"], np.float64)
     mitsuba = load_mitsuba(scene["name"], document)
-    if mitsuba is not None:
+    if mitsuba is not None and row["reference"] != "mitsuba volpath":
         other = np.asarray(mitsuba["radiance"], np.float64)
         both = math.hypot(float(mitsuba["noise"]), row["reference_noise"])
         row["mitsuba"] = {"noise": float(mitsuba["noise"]), "spp": int(mitsuba["spp"]),
@@ -571,7 +580,7 @@ def evaluate(scene, reference):
                                                         for c in range(3)], "error": {}}
     for method in methods:
         image = np.asarray(render_scene(document, method), np.float64)
-        if mitsuba is not None:
+        if "mitsuba" in row:
             row["mitsuba"]["error"][method] = corrected(relative_rmse(image, other), float(mitsuba["noise"]))
         raw = relative_rmse(image, ref)
         row["raw_error"][method] = raw
@@ -600,7 +609,7 @@ def time_scene(document):
 
 
 def summarise(rows, method):
-    picked = [r for r in rows if method in r["error"]]
+    picked = [r for r in rows if method in r["error"] and r["reference_noise"] <= INCONCLUSIVE_NOISE]
     errors = np.array([r["error"][method] for r in picked])
     if not len(errors):
         return None
@@ -631,20 +640,32 @@ def measure_times(names=None):
         TIMES.write_text(json.dumps(times, indent=1))
 
 
-def report(names=None):
+def report(names=None, fresh=False):
     rows, missing = [], []
     times = json.loads(TIMES.read_text()) if TIMES.exists() else {}
     path = RESULTS / "multiple_validation.json"
+    previous = {r["name"]: r for r in json.loads(path.read_text())["rows"]} if path.exists() else {}
     for scene in all_scenes():
         if names and scene["name"] not in names:
             continue
         reference = load_reference(scene["name"], scene["document"])
+        if reference is None:  # a box fog not path-traced yet: Mitsuba's volpath, where it is there
+            reference = load_mitsuba(scene["name"], scene["document"])
         if reference is None:
             missing.append(scene["name"])
             continue
-        start = time.perf_counter()
-        row = evaluate(scene, reference)
-        row["evaluation_seconds"] = time.perf_counter() - start
+        old = previous.get(scene["name"])
+        mitsuba = (load_mitsuba(scene["name"], scene["document"]) is not None
+                   and str(reference["source"]) != "mitsuba volpath")
+        if (not fresh and old and old.get("document") == _canonical(scene["document"])
+                and old["reference"] == str(reference["source"])
+                and old["reference_noise"] == float(reference["noise"]) and ("mitsuba" in old) == mitsuba):
+            row = old  # evaluated before against this very reference (--fresh renders again)
+        else:
+            start = time.perf_counter()
+            row = evaluate(scene, reference)
+            row["evaluation_seconds"] = time.perf_counter() - start
+            row["document"] = _canonical(scene["document"])
         timed = times.get(scene["name"])
         if timed and timed["document"] == _canonical(scene["document"]):
             row["time_s"] = timed["time_s"]
@@ -694,6 +715,10 @@ def write_markdown(summary):
              f"{summary['height']} pixels, {summary['samples']} samples, supersample {summary['supersample']}, "
              f"float32. References: {summary['reference_cpu_seconds'] / 3600:.2f} CPU-hours of the path tracer "
              "(one core, AMD EPYC, loaded 2-core machine).", ""]
+    noisy = [r["name"] for r in summary["rows"] if r["reference_noise"] > INCONCLUSIVE_NOISE]
+    if noisy:
+        lines += [f"Inconclusive (reference noise above {INCONCLUSIVE_NOISE:.0%}; in the scene table, left out of "
+                  f"the statistics): {', '.join(noisy)}.", ""]
     if summary["missing_references"]:
         lines += [f"Not yet built (no reference; left out below): {', '.join(summary['missing_references'])}.", ""]
     lines += ["| group | method | scenes | median | 90th pct | worst | worst scene | mean bias R, G, B (median) | "
@@ -711,15 +736,18 @@ def write_markdown(summary):
         lines += ["", f"Cost, segmented / single at {TIME_WIDTH}×{TIME_HEIGHT}, {TIME_SAMPLES} samples, "
                       f"supersample 1 (median of {TIME_REPEATS} after a warm-up), over {c['scenes']} scenes: "
                       f"median {c['median']:.2f}×, worst {c['max']:.2f}×."]
-    lines += ["", "| scene | group | parameters | view angle to light | ref. noise | ref. spp | single | segmented | "
-                  "lut | segmented mean bias R, G, B | cost ratio |", "|" + "---|" * 11]
+    lines += ["", "| scene | group | parameters | view angle to light | reference (paths per pixel) | ref. noise | "
+                  "single | segmented | lut | segmented mean bias R, G, B | cost ratio | path tracer vs Mitsuba |",
+              "|" + "---|" * 12]
     for r in summary["rows"]:
         e = r["error"]
         lines.append(f"| {r['name']} | {r['group']} | {_param_text(r['params'])} | {r['view_angle_deg']:.0f}° | "
-                     f"{r['reference_noise']:.4f} | {r['reference_spp']} | {_fmt(e.get('single'))} | "
+                     f"{r['reference']} ({r['reference_spp']}) | {r['reference_noise']:.4f} | {_fmt(e.get('single'))} | "
                      f"{_fmt(e.get('segmented'))} | {_fmt(e.get('lut'))} | "
                      + ", ".join(f"{100 * b:+.1f}%" for b in r["channel_bias"]["segmented"])
-                     + f" | {_fmt(r.get('cost_ratio'), 2)} |")
+                     + f" | {_fmt(r.get('cost_ratio'), 2)} | "
+                     + (f"{r['mitsuba']['pathtrace_vs_mitsuba']:.3f} (Mitsuba noise {r['mitsuba']['noise']:.3f})"
+                        if "mitsuba" in r else "—") + " |")
     (RESULTS / "multiple_validation.md").write_text("\n".join(lines) + "\n")
 
 
@@ -764,7 +792,10 @@ def main():
     parser.add_argument("--scene", action="append", help="only these scenes (with --batch or --report)")
     parser.add_argument("--export-skies", metavar="JSON", help="write the DISORT scenes for "
                         "benchmarks/multiple_validation_disort.py")
+    parser.add_argument("--fresh", action="store_true", help="with --report: render every scene again (else "
+                        "a scene evaluated before against the same reference is taken from the last report)")
     parser.add_argument("--mitsuba", action="store_true", help="build the Mitsuba cross-checks (box fog)")
+    parser.add_argument("--every-box", action="store_true", help="with --mitsuba: every box-fog scene")
     parser.add_argument("--report", action="store_true", help="render the methods and write the report")
     parser.add_argument("--time", action="store_true", help="measure the cost ratio of the scenes (all or --scene), cached in multiple_validation_times.json")
     args = parser.parse_args()
@@ -779,9 +810,9 @@ def main():
     if args.batch:
         build_references(set(args.batch), args.scene)
     if args.mitsuba:
-        build_mitsuba(args.scene)
+        build_mitsuba(args.scene, args.every_box)
     if args.report:
-        report(args.scene)
+        report(args.scene, args.fresh)
     if args.time:
         measure_times(args.scene)
 
