@@ -482,7 +482,8 @@ def build_mitsuba(names=None, every_box=False):
     with `every_box` all of them): a cross-check of the references, and the reference of a box-fog scene whose
     path-traced one is not built yet; cached as <name>.mitsuba.npz (box pixel filter: Mitsuba averages over
     the pixel, the path tracer over its 2×2 stratified sub-pixel rays). `MITSUBA_SPP` paths per pixel in each
-    of two halves, four times as many if the noise is then above the target (once)."""
+    of two halves, four times as many if the noise is then above the target (once; directional light, not the
+    stress set)."""
     sys.path.insert(0, str(ROOT / "tests" / "reference"))
     import drjit
     from mitsuba_scenes import render_mitsuba
@@ -499,12 +500,13 @@ def build_mitsuba(names=None, every_box=False):
             continue
         phase = scene["document"]["media"][0]["phase"]["kind"]
         start = time.perf_counter()
-        target = STRESS_NOISE if scene["group"] == "stress" else TARGET_NOISE
+        stress = scene["group"] == "stress"
+        target = STRESS_NOISE if stress else TARGET_NOISE
         spp = 2 * MITSUBA_SPP
         try:
             image, noise = render_mitsuba(scene["document"], spp, seeds=(0, 1), max_depth=-1,
                                           tabulate=phase == "cornette_shanks")
-            if noise > target:
+            if noise > target and scene["document"]["lights"][0]["kind"] == "directional" and not stress:
                 spp *= 4
                 image, noise = render_mitsuba(scene["document"], spp, seeds=(2, 3), max_depth=-1,
                                               tabulate=phase == "cornette_shanks")
