@@ -647,9 +647,8 @@ def report(names=None, fresh=False):
     times = json.loads(TIMES.read_text()) if TIMES.exists() else {}
     path = RESULTS / "multiple_validation.json"
     previous = {r["name"]: r for r in json.loads(path.read_text())["rows"]} if path.exists() else {}
-    for scene in all_scenes():
-        if names and scene["name"] not in names:
-            continue
+    scenes = [s for s in all_scenes() if not names or s["name"] in names]
+    for scene in scenes:
         reference = load_reference(scene["name"], scene["document"])
         if reference is None:  # a box fog not path-traced yet: Mitsuba's volpath, where it is there
             reference = load_mitsuba(scene["name"], scene["document"])
@@ -675,10 +674,27 @@ def report(names=None, fresh=False):
         print(row["name"], {m: round(e, 4) for m, e in row["error"].items()},
               f"noise {row['reference_noise']:.4f}", row.get("cost_ratio", ""), flush=True)
         rows.append(row)
+        if not names:  # written after every scene, so that a stopped report leaves a consistent one
+            done = {r["name"] for r in rows}
+            pending = [s["name"] for s in scenes if s["name"] not in done and s["name"] not in missing]
+            write_report(rows, missing + pending)
+    if names:  # a partial run: print, keep the full report as it is
+        print(json.dumps(summary_groups(rows), indent=1))
+    else:
+        write_report(rows, missing)
+
+
+def summary_groups(rows):
     groups = {}
     for group in ("drawn", "fixed", "stress"):
         members = [r for r in rows if r["group"] == group]
         groups[group] = {m: summarise(members, m) for m in ("single", "segmented", "lut")}
+    return groups
+
+
+def write_report(rows, missing):
+    path = RESULTS / "multiple_validation.json"
+    groups = summary_groups(rows)
     ratios = [r["cost_ratio"] for r in rows if "cost_ratio" in r and r["group"] != "stress"]
     summary = {"seed": SEED, "drawn": DRAWN, "width": WIDTH, "height": HEIGHT, "samples": SAMPLES,
                "supersample": SUPERSAMPLE, "target_noise": TARGET_NOISE, "missing_references": missing,
@@ -686,9 +702,6 @@ def report(names=None, fresh=False):
                "groups": groups, "cost_ratio": ({"median": float(np.median(ratios)), "max": float(np.max(ratios)),
                                                  "scenes": len(ratios)} if ratios else None),
                "rows": rows}
-    if names:  # a partial run: print, keep the full report as it is
-        print(json.dumps(groups, indent=1))
-        return
     path.write_text(json.dumps(summary, indent=1))
     write_markdown(summary)
     plot(rows)
@@ -722,7 +735,8 @@ def write_markdown(summary):
         lines += [f"Inconclusive (reference noise above {INCONCLUSIVE_NOISE:.0%}; in the scene table, left out of "
                   f"the statistics): {', '.join(noisy)}.", ""]
     if summary["missing_references"]:
-        lines += [f"Not yet built (no reference; left out below): {', '.join(summary['missing_references'])}.", ""]
+        lines += ["No reference yet, or not evaluated yet (left out below): "
+                  f"{', '.join(summary['missing_references'])}.", ""]
     lines += ["| group | method | scenes | median | 90th pct | worst | worst scene | mean bias R, G, B (median) | "
               "mean bias R, G, B (worst) |", "|---|---|---|---|---|---|---|---|---|"]
     for group, methods in summary["groups"].items():
