@@ -783,7 +783,8 @@ def plot(rows):
             for group, marker in markers.items():
                 xs, ys = [], []
                 for r in rows:
-                    if r["group"] == group and method in r["error"] and getter(r) is not None:
+                    if (r["group"] == group and method in r["error"] and getter(r) is not None
+                            and r["reference_noise"] <= INCONCLUSIVE_NOISE):
                         xs.append(getter(r))
                         ys.append(max(r["error"][method], 1e-4))
                 ax.scatter(xs, ys, marker=marker, s=14, color=f"C{index}", alpha=0.8,
@@ -793,9 +794,10 @@ def plot(rows):
         for level in (0.02, 0.06):
             ax.axhline(level, color="grey", linewidth=0.7, linestyle=":")
         ax.set_xlabel(label)
-    axes[0].set_ylabel("relative RMSE vs reference (noise removed)")
+    axes[0].set_ylabel("relative RMSE vs reference (noise removed; 0 drawn at 1e-4)")
     axes[0].legend(fontsize=6, ncol=1)
-    fig.suptitle("multiple-scattering validation campaign (circles: drawn, squares: fixed, triangles: stress)",
+    fig.suptitle("multiple-scattering validation campaign (circles: drawn, squares: fixed, triangles: stress; "
+                 "references noisier than 5% left out; dotted: 2% and 6%)",
                  fontsize=9)
     fig.tight_layout()
     fig.savefig(RESULTS / "multiple_validation.png", dpi=110)
