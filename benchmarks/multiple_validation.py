@@ -692,6 +692,16 @@ def summary_groups(rows):
     return groups
 
 
+def cache_seconds():
+    """Wall-clock seconds the cached references took, per kind (path tracer, DISORT, Mitsuba)."""
+    out = {}
+    for path in sorted(REFS.glob("*.npz")):
+        data = np.load(path)
+        kind = str(data["source"])
+        out[kind] = out.get(kind, 0.0) + float(data["seconds"])
+    return out
+
+
 def write_report(rows, missing):
     path = RESULTS / "multiple_validation.json"
     groups = summary_groups(rows)
@@ -699,11 +709,13 @@ def write_report(rows, missing):
     summary = {"seed": SEED, "drawn": DRAWN, "width": WIDTH, "height": HEIGHT, "samples": SAMPLES,
                "supersample": SUPERSAMPLE, "target_noise": TARGET_NOISE, "missing_references": missing,
                "reference_cpu_seconds": float(sum(r["reference_seconds"] for r in rows)),
+               "cache_seconds": cache_seconds(),
                "groups": groups, "cost_ratio": ({"median": float(np.median(ratios)), "max": float(np.max(ratios)),
                                                  "scenes": len(ratios)} if ratios else None),
                "rows": rows}
     path.write_text(json.dumps(summary, indent=1))
     write_markdown(summary)
+    write_docs(summary)
     plot(rows)
 
 
@@ -728,8 +740,8 @@ def write_markdown(summary):
     lines = [f"Multiple-scattering validation campaign (benchmarks/multiple_validation.py): relative RMSE against "
              f"the reference with the reference's noise taken out in quadrature; {summary['width']}×"
              f"{summary['height']} pixels, {summary['samples']} samples, supersample {summary['supersample']}, "
-             f"float32. References: {summary['reference_cpu_seconds'] / 3600:.2f} CPU-hours of the path tracer "
-             "(one core, AMD EPYC, loaded 2-core machine).", ""]
+             f"float32. The evaluated scenes' references took {summary['reference_cpu_seconds'] / 3600:.2f} h of one "
+             "niced process (wall clock; AMD EPYC, a loaded 2-core machine).", ""]
     noisy = [r["name"] for r in summary["rows"] if r["reference_noise"] > INCONCLUSIVE_NOISE]
     if noisy:
         lines += [f"Inconclusive (reference noise above {INCONCLUSIVE_NOISE:.0%}; in the scene table, left out of "
@@ -765,6 +777,74 @@ def write_markdown(summary):
                      + (f"{r['mitsuba']['pathtrace_vs_mitsuba']:.3f} (Mitsuba noise {r['mitsuba']['noise']:.3f})"
                         if "mitsuba" in r else "—") + " |")
     (RESULTS / "multiple_validation.md").write_text("\n".join(lines) + "\n")
+
+
+DOCS = ROOT / "docs" / "multiple_validation.md"
+THRESHOLDS = "median ≤ 2%, 90th percentile ≤ 4%, worst ≤ 6%, each channel's mean within 3%"
+
+
+def write_docs(summary):
+    """The results section of docs/multiple_validation.md (between its campaign-results markers)."""
+    if not DOCS.exists():
+        return
+    text = DOCS.read_text()
+    start, end = "<!-- campaign-results -->", "<!-- /campaign-results -->"
+    if start not in text or end not in text:
+        return
+    rows = summary["rows"]
+    lines = [start, "", "## Results", "",
+             f"Measured by `python benchmarks/multiple_validation.py --report` on a 2-core AMD EPYC (family 25 "
+             f"model 1, KVM) shared with other work (load average about 10). References: "
+             f"{len(rows)} scenes evaluated; the cache's references took "
+             + ", ".join(f"{seconds / 3600:.2f} h ({kind})" for kind, seconds in summary["cache_seconds"].items())
+             + " of one niced process (wall clock on the loaded machine, an upper bound on their CPU time).", "",
+             "Relative RMSE, reference noise taken out; mean bias = image mean / reference's − 1 per channel "
+             f"(R, G, B). The issue's bounds for the default method over the drawn scenes: {THRESHOLDS}.", "",
+             "| scenes | method | n | median | 90th pct | worst (scene) | mean bias, median | mean bias, worst |",
+             "|---|---|---|---|---|---|---|---|"]
+    for group, methods in summary["groups"].items():
+        for method, s in methods.items():
+            if s is None:
+                continue
+            lines.append(f"| {group} | {method} | {s['scenes']} | {100 * s['median']:.1f}% | {100 * s['p90']:.1f}% | "
+                         f"{100 * s['worst']:.1f}% ({s['worst_scene']}) | "
+                         + ", ".join(f"{100 * b:+.1f}%" for b in s["channel_bias_median"]) + " | "
+                         + ", ".join(f"{100 * b:+.1f}%" for b in s["channel_bias_worst"]) + " |")
+    lines += ["", "Per scene (the default method; all methods and parameters in "
+              "`benchmarks/results/multiple_validation.md`):", "",
+              "| scene | parameters | view angle to light | reference (noise) | single | segmented | lut | "
+              "segmented mean bias R, G, B |", "|---|---|---|---|---|---|---|---|"]
+    order = sorted(rows, key=lambda r: (r["reference_noise"] > INCONCLUSIVE_NOISE, -r["error"].get("segmented", 0)))
+    for r in order:
+        e = r["error"]
+        flag = " (inconclusive)" if r["reference_noise"] > INCONCLUSIVE_NOISE else ""
+        lines.append(f"| {r['name']} | {_param_text(r['params'])} | {r['view_angle_deg']:.0f}° | "
+                     f"{r['reference']} ({100 * r['reference_noise']:.1f}%){flag} | {_fmt(e.get('single'))} | "
+                     f"{_fmt(e.get('segmented'))} | {_fmt(e.get('lut'))} | "
+                     + ", ".join(f"{100 * b:+.1f}%" for b in r["channel_bias"]["segmented"]) + " |")
+    cross = [r for r in rows if "mitsuba" in r]
+    if cross:
+        lines += ["", "Path tracer against Mitsuba `volpath` (both noises taken out; image means R, G, B): "
+                  + "; ".join(f"{r['name']} {100 * r['mitsuba']['pathtrace_vs_mitsuba']:.1f}% "
+                              f"(Mitsuba noise {100 * r['mitsuba']['noise']:.1f}%; means "
+                              + ", ".join(f"{100 * b:+.1f}%" for b in r["mitsuba"]["pathtrace_vs_mitsuba_mean"])
+                              + ")" for r in cross) + "."]
+    timed = [r for r in rows if "cost_ratio" in r]
+    if timed:
+        lines += ["", f"Cost (`--time`), segmented / single at {TIME_WIDTH}×{TIME_HEIGHT}, {TIME_SAMPLES} samples, "
+                  f"supersample 1, median of {TIME_REPEATS} after a warm-up, on the loaded machine: "
+                  + "; ".join(f"{r['name']} {r['cost_ratio']:.2f}× ({r['time_s']['single']:.2f} s → "
+                              f"{r['time_s']['segmented']:.2f} s)" for r in timed)
+                  + f"; median {np.median([r['cost_ratio'] for r in timed]):.2f}× over {len(timed)} scenes."]
+    if summary["missing_references"]:
+        lines += ["", f"**Not built or not evaluated yet** ({len(summary['missing_references'])}): "
+                  + ", ".join(summary["missing_references"]) + " — resumable with `--batch K` (path tracer), "
+                  "`--mitsuba --every-box`, then `--report`."]
+    lines += ["", "![error against τ, g, albedo and the view angle](../benchmarks/results/multiple_validation.png)",
+              "", end]
+    before, rest = text.split(start, 1)
+    after = rest.split(end, 1)[1]
+    DOCS.write_text(before + "\n".join(lines) + after)
 
 
 def plot(rows):
