@@ -482,7 +482,7 @@ def build_mitsuba(names=None, every_box=False):
     with `every_box` all of them): a cross-check of the references, and the reference of a box-fog scene whose
     path-traced one is not built yet; cached as <name>.mitsuba.npz (box pixel filter: Mitsuba averages over
     the pixel, the path tracer over its 2×2 stratified sub-pixel rays). `MITSUBA_SPP` paths per pixel in each
-    of two halves, four times as many if the noise is then above the target (once; directional light, not the
+    of two halves (an eighth for the stress set), four times as many if the noise is then above the target (once; directional light, not the
     stress set)."""
     sys.path.insert(0, str(ROOT / "tests" / "reference"))
     import drjit
@@ -502,7 +502,7 @@ def build_mitsuba(names=None, every_box=False):
         start = time.perf_counter()
         stress = scene["group"] == "stress"
         target = STRESS_NOISE if stress else TARGET_NOISE
-        spp = 2 * MITSUBA_SPP
+        spp = 2 * (MITSUBA_SPP // 8 if stress else MITSUBA_SPP)  # the stress set's target is 3%
         try:
             image, noise = render_mitsuba(scene["document"], spp, seeds=(0, 1), max_depth=-1,
                                           tabulate=phase == "cornette_shanks")
