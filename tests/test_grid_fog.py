@@ -261,7 +261,7 @@ def test_constant_grid_equals_box_fog_in_render_and_gradients():
 
     def loss(traced, scene):
         scene = eqx.tree_at(lambda s: (s.media[0].beta, s.media[0].phase.g, s.media[0].rho), scene, traced)
-        image = scatter_jax.render(scene)
+        image = scatter_jax.render(scene, closed_form=False)  # both marched (the box would be closed form)
         return jnp.sum(weights * image), image
 
     def evaluate(scene):

@@ -155,8 +155,9 @@ def test_hosek_wilkie_below_the_horizon_is_an_error(load_scene):
 
 def test_frame_index_does_not_recompile(load_scene):
     scene = load_scene(_fog_doc(local="10:00"))
-    scene = scatter_jax.load_scene(dict(scene.document, render=dict(scene.document["render"], jitter="blue")),
-                                   dtype=jnp.float64)
+    # Marched (closed_form off: the box would be integrated exactly, with no samples to jitter).
+    scene = scatter_jax.load_scene(dict(scene.document, render=dict(scene.document["render"], jitter="blue",
+                                                                    closed_form=False)), dtype=jnp.float64)
     images = [np.asarray(render_layers(scene, frame=0)["radiance"])]
     before = trace_count()
     images += [np.asarray(render_layers(scene, frame=k)["radiance"]) for k in (1, 2)]
