@@ -27,7 +27,7 @@ demo: $(VENV)/.installed-base
 # (pytest-xdist): most of a test's time is XLA compiling, which runs on one thread.
 test: $(VENV)/.installed-test
 	$(BIN)/ruff check .
-	$(BIN)/python -m pytest -q -n auto -m "not slow or ci"
+	$(BIN)/python -m pytest -q -n auto -m "not slow or ci" --durations=25
 
 test-all: $(VENV)/.installed-test
 	$(BIN)/python -m pytest -q -n auto

@@ -22,6 +22,15 @@ if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
     atexit.register(shutil.rmtree, _cache, ignore_errors=True)
 # Every program, not only those over a second: a subprocess's many small ones too (as the CLI keeps them).
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
+# Most of the suite's time is XLA compiling for the CPU, most of that LLVM optimising the generated code: the
+# suite compiles at XLA's backend optimisation level 0 (the same programs, optimised less; compile and run
+# times of a path-tracer test: 53 s → 34 s of CPU). What the optimiser changes is float32 rounding, so the
+# float32-against-float64 tests run again at the default level, under the machine's own ISA and each
+# restricted one (test_float32_isa.py; it sets SCATTER_JAX_TEST_OPTIMISED=1 for them). The subprocesses the
+# tests start inherit XLA_FLAGS.
+if os.environ.get("SCATTER_JAX_TEST_OPTIMISED") != "1" and "xla_backend_optimization_level" not in \
+        os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} --xla_backend_optimization_level=0".strip()
 
 import jax  # noqa: E402
 

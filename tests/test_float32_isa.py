@@ -4,7 +4,8 @@ XLA compiles for the CPU it runs on, and different vector widths and fused multi
 differently: a float32 test that passes on one machine by luck of rounding fails on another (the HG peak at
 g = 0.999 was off by 15.5% on AMD EPYC and within 1e-4 on Intel Xeon). `--xla_cpu_max_isa` reproduces those
 differences on this machine, so each float32 tolerance is checked against every code path a CI machine may
-take, not just this one's default (which the ordinary run of the suite covers).
+take. All four runs here (the machine's own ISA and three restricted ones) compile at XLA's default backend
+optimisation level, as users' renders do; the rest of the suite compiles at level 0 (conftest.py).
 """
 
 from __future__ import annotations
@@ -28,9 +29,16 @@ SELECTION = [
 ]
 
 
-@pytest.mark.parametrize("isa", ["SSE4_2", "AVX", "AVX2"])
+def _flags(isa):
+    """XLA_FLAGS at the default backend optimisation level (conftest lowers it for the rest of the suite),
+    with the CPU's ISA capped at `isa` (None: the machine's own)."""
+    kept = [f for f in os.environ.get("XLA_FLAGS", "").split() if "xla_backend_optimization_level" not in f]
+    return " ".join(kept + ([f"--xla_cpu_max_isa={isa}"] if isa else []))
+
+
+@pytest.mark.parametrize("isa", [None, "SSE4_2", "AVX", "AVX2"], ids=["native", "SSE4_2", "AVX", "AVX2"])
 def test_float32_tolerances_hold_under_restricted_isa(isa):
-    env = dict(os.environ, XLA_FLAGS=f"{os.environ.get('XLA_FLAGS', '')} --xla_cpu_max_isa={isa}".strip())
+    env = dict(os.environ, XLA_FLAGS=_flags(isa), SCATTER_JAX_TEST_OPTIMISED="1")
     command = [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-p", "no:xdist",
                *SELECTION]
     result = subprocess.run(command, cwd=TESTS, env=env, capture_output=True, text=True, timeout=900)
