@@ -1084,7 +1084,17 @@ def _isotropic_tail(voxels, medium, scaled_beta, absorption, chi_k, stencil):
 
 def _conjugate_gradients(hat, rhs):
     """(c, N): the solution u of (I − Â)u = rhs by `TAIL_CG_ITERATIONS` of conjugate gradients per channel
-    (Â (c, N, N) symmetric, spectral radius < 1), from u = rhs."""
+    (Â (c, N, N) symmetric, spectral radius < 1), from u = rhs.
+
+    CG is scale-invariant (CG(k·rhs) = k·CG(rhs)), so it runs on rhs over its norm (a constant to the
+    derivative) and a channel stops where its squared residual falls below the dtype's eps² (the most that
+    precision holds): in float32 the residual of a converged channel reached ~1e-20, the curvature dᵀ(I − Â)d
+    below 1e-19, and the forward-mode tangent of squared/curvature (its 1/curvature² overflowing) was NaN in
+    every pixel of a fit's Jacobian."""
+    norm = jnp.sqrt(jnp.sum(rhs * rhs, axis=-1, keepdims=True))
+    scale = jax.lax.stop_gradient(jnp.where(norm > 0, norm, 1.0))
+    rhs = rhs / scale
+    floor = float(jnp.finfo(rhs.dtype).eps) ** 2
 
     def product(v):
         return v - jnp.einsum("cij,cj->ci", hat, v)
@@ -1093,17 +1103,18 @@ def _conjugate_gradients(hat, rhs):
         u, residual, direction, squared = state
         q = product(direction)
         curvature = jnp.sum(direction * q, axis=-1)
-        alpha = jnp.where(curvature > 0, squared / jnp.where(curvature > 0, curvature, 1.0), 0.0)
+        live = (squared > floor) & (curvature > floor)
+        alpha = jnp.where(live, squared / jnp.where(live, curvature, 1.0), 0.0)
         u = u + alpha[:, None] * direction
         residual = residual - alpha[:, None] * q
-        new_squared = jnp.sum(residual * residual, axis=-1)
-        beta = jnp.where(squared > 0, new_squared / jnp.where(squared > 0, squared, 1.0), 0.0)
+        new_squared = jnp.where(live, jnp.sum(residual * residual, axis=-1), squared)
+        beta = jnp.where(live, new_squared / jnp.where(live, squared, 1.0), 0.0)
         return (u, residual, residual + beta[:, None] * direction, new_squared), None
 
     residual = rhs - product(rhs)
     state = (rhs, residual, residual, jnp.sum(residual * residual, axis=-1))
     (u, _, _, _), _ = jax.lax.scan(step, state, None, length=TAIL_CG_ITERATIONS)
-    return u
+    return u * scale
 
 
 def _energy_conserving(gather, rescattered):
