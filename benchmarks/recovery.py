@@ -17,6 +17,8 @@ Usage:
     python benchmarks/recovery.py --build-cache          # tests/data/recovery_targets.npz from the campaign
     python benchmarks/recovery.py [--case NAME ...] [--scattering multiple|single ...]
                                                           # fits; merged into benchmarks/results/recovery.json
+    python benchmarks/recovery.py --own-target --scattering multiple [--case NAME ...]
+                                                          # control: the project's own render as the target
     python benchmarks/recovery.py --report                # docs/recovery.md's table from the JSON
 
 A fit's time is the wall clock of its `fitting.fit` call (`wall_s`: compilation, the steps, the final Jacobian
@@ -178,20 +180,35 @@ def git_commit():
         return None
 
 
-def run(cases, scatterings):
+def own_render(document):
+    """The project's own multiple-scattering render of a case at its true values (float32): the control target
+    of `--own-target`, which a fit through the same render should recover to its solver's precision."""
+    import jax
+
+    import scatter_jax as sj
+
+    with jax.enable_x64(False):
+        return np.asarray(sj.render(sj.load_scene(document)), np.float32)
+
+
+def run(cases, scatterings, own_target=False):
     results = json.loads(RESULTS.read_text()) if RESULTS.exists() else {"cases": {}}
     results.setdefault("cases", {})
     for scattering in scatterings:  # every case's multiple fit first: they are what the issue bounds
         for case in cases:
             document, target, noise, source = load_case(case)
+            if own_target:
+                target, key = own_render(document), f"{scattering}_own_target"
+            else:
+                key = scattering
             entry = results["cases"].setdefault(case, {})
             entry.update(scene=CASES[case][0], description=CASES[case][2], source=source, reference_noise=noise,
                          size=[target.shape[1], target.shape[0]], render=document["render"])
             row = fit_case(document, target, scattering)
             row.update(machine=machine(), commit=git_commit(),
                        date=time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()))
-            entry[scattering] = row
-            print(f"{case} {scattering}: β {row['beta']:.6g} (true {row['beta_true']:.6g}, "
+            entry[key] = row
+            print(f"{case} {key}: β {row['beta']:.6g} (true {row['beta_true']:.6g}, "
                   f"{row['beta_relative_error']:+.2%}), g {row['g']:.4f} (true {row['g_true']:.4f}, "
                   f"{row['g_error']:+.4f}), {row['steps']} steps, converged {row['converged']}, relative RMSE "
                   f"{row['relative_rmse']:.4f}, {row['time_s']:.0f} s (compile {row['compile_s']:.0f} s)",
@@ -229,7 +246,7 @@ def report():
     _, tail = rest.split("<!-- /recovery-table -->", 1)
     note = (f"Measured by `python benchmarks/recovery.py` (float32, 32×24, the campaign's render settings: 128 "
             f"samples, supersample 2, the default `segmented` method) on {', '.join(sorted(machines))}, 2 cores "
-            f"shared with other work (load average 7–14: other jobs' processes); time: the wall clock of "
+            f"shared with other work (load average 7–16 at the fits' ends: other jobs' processes); time: the wall clock of "
             f"the whole `fitting.fit` call (compilation, the LM steps, the final Jacobian and render), with XLA's "
             f"compilation in brackets — 0 s where the fit reused the previous case's compiled functions (same "
             f"structure). β error relative, g error absolute; rel. RMSE: the fitted image against the target. ✗: "
@@ -244,13 +261,16 @@ def main():
     parser.add_argument("--case", action="append", choices=list(CASES), help="fit these cases (default: all)")
     parser.add_argument("--scattering", action="append", choices=("multiple", "single"),
                         help="fit with these (default: both)")
+    parser.add_argument("--own-target", action="store_true",
+                        help="control: fit the project's own render at the truth instead of the reference "
+                             "(stored as <scattering>_own_target)")
     parser.add_argument("--report", action="store_true", help="write docs/recovery.md's table from the JSON")
     args = parser.parse_args()
     if args.build_cache:
         build_cache()
         return
     if not args.report:
-        run(args.case or list(CASES), args.scattering or ["multiple", "single"])
+        run(args.case or list(CASES), args.scattering or ["multiple", "single"], args.own_target)
     report()
 
 

@@ -20,8 +20,9 @@ Time: 926 s for the pair (`pytest -m "not slow or ci" tests/test_recovery.py` un
 process; fog_hg 562 s, sky_sun30_ground03 348 s) on this project's 2-core AMD EPYC shared with other work
 (load average 14–17 while measured, another fit of ours among it): nearly all of it XLA compiling each fit's
 render, its JVP and the solver's steps (the study measured 272 s and 171 s of compilation for these two).
-That is ten times the issue's 90 s for the pair; no cheaper configuration was found in this session (16×12,
-supersample 1, 32 samples, grid 4 or no tail each still compiled for 200–240 s). See docs/recovery.md.
+That is ten times the issue's 90 s for the pair; no cheaper configuration was found in this session (fog_hg
+at 16×12 with supersample 1 and 32 samples compiled for 207 s; at 16×12 with grid 4 and no tail, 237 s).
+See docs/recovery.md.
 """
 
 from __future__ import annotations
