@@ -22,7 +22,7 @@ process; fog_hg 562 s, sky_sun30_ground03 348 s) on this project's 2-core AMD EP
 render, its JVP and the solver's steps (the study measured 272 s and 171 s of compilation for these two).
 That is ten times the issue's 90 s for the pair; no cheaper configuration was found in this session (fog_hg
 at 16×12 with supersample 1 and 32 samples compiled for 207 s; at 16×12 with grid 4 and no tail, 237 s).
-See docs/recovery.md.
+So the pair is marked `slow` only (`make test-all` runs it), not `ci`. See docs/recovery.md.
 """
 
 from __future__ import annotations
@@ -71,8 +71,7 @@ def _fit(case):
     return result, beta_true, g_true
 
 
-@pytest.mark.slow
-@pytest.mark.ci
+@pytest.mark.slow  # not `ci`: 926 s for the pair would take the suite past its 10 minutes
 @pytest.mark.parametrize("case", list(CASES))
 def test_multiple_fit_recovers_beta_and_g_from_another_renderer(case):
     began = time.perf_counter()
