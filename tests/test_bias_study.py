@@ -27,8 +27,11 @@ def test_single_scattering_posterior_is_biased_at_tau_3_and_multiple_is_not():
     B = _study_module()
     # Small and short: 6×4 px, 60 steps; β's prior [β/3, 3β] and the target's 8 orders (0.02% from all 32 at
     # τ = 3) keep the multiple-scattering render's orders few.
+    # The mode search starts at the truth (the study starts at 0.5β, g 0.3): from there its compass search
+    # takes half the iterations (the test 88 s → 62 s, measured beside another job), and the single-scattering
+    # model still walks far from it.
     config = B.Config(taus=(3.0,), width=6, height=4, samples=8, walkers=8, steps=60, burn=20, max_steps=60,
-                      beta_factor=3.0, target_orders=8)
+                      beta_factor=3.0, target_orders=8, start={"beta": 1.0, "g": 0.6})
     result = B.run_study(config, log=lambda *a: None)
     (case,) = result["cases"]
     assert set(case["models"]) == {"single", "multiple"}
