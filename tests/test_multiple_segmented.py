@@ -1,14 +1,21 @@
 """The segmented multiple scattering (scatter_jax.multiple_segmented) against closed forms, float64 quadratures
 written here, the project's path tracer and finite differences; order resolution (scatter_jax.multiple).
 
-The path-traced references are computed in each test (nothing cached across tests), at 16×12 pixels with
-enough paths that their own relative noise is below 2%; the error compared with the 5% bound is the RMSE
-with that noise taken out in quadrature, sqrt(max(rmse² − noise², 0)).
+The path-traced references are at 16×12 pixels with enough paths that their own relative noise is below 2%;
+the error compared with the 5% bound is the RMSE with that noise taken out in quadrature,
+sqrt(max(rmse² − noise², 0)). Those of the two cases `make test` runs (65536 and 16384 paths per pixel: 115 s
+and 29 s of the suite) are read from `tests/data/segmented_path_traced.npz`, written by
+`python tests/test_multiple_segmented.py --build-cache` with the scene document each was traced from: a
+changed scene is traced again in the test, and the slow test `test_cached_path_traced_references_are_current`
+traces them again and compares. Every other reference is traced in its test.
 """
 
 from __future__ import annotations
 
+import json
 import math
+import sys
+from pathlib import Path
 
 import equinox as eqx
 import jax
@@ -25,6 +32,7 @@ from scatter_jax.multiple import _segmented as ms
 WIDTH, HEIGHT = 16, 12
 REFERENCE_NOISE_CEILING = 0.02
 ACCURACY = 0.05  # the issue's bound on the relative RMSE
+PATH_TRACED = Path(__file__).resolve().parent / "data" / "segmented_path_traced.npz"
 
 
 def box_doc(beta, absorption=0.0, phase=None, camera="outside", lights=None, width=WIDTH, height=HEIGHT,
@@ -287,14 +295,65 @@ def _marks(name):
     return marks
 
 
+def _case_doc(name):
+    beta, absorption, phase, camera, lights, spp = CASES[name]
+    return box_doc(beta, absorption, phase, camera, lights), spp
+
+
+def _trace(name):
+    """(radiance, variance, truncated paths) of case `name` by the path tracer, float32 as the test renders."""
+    doc, spp = _case_doc(name)
+    layers = pathtrace_layers(scatter_jax.load_scene(doc, dtype=jnp.float32), spp, supersample=2)
+    return (np.asarray(layers["radiance"], np.float32), np.asarray(layers["variance"], np.float32),
+            int(np.asarray(layers["truncated"]).sum()))
+
+
+def _canonical(doc, spp):
+    return json.dumps({"document": doc, "spp": spp}, sort_keys=True)
+
+
+def _reference(name):
+    """The cached reference of case `name` where it was traced from this very document, else traced now."""
+    doc, spp = _case_doc(name)
+    if PATH_TRACED.exists():
+        with np.load(PATH_TRACED) as cache:
+            if f"{name}/key" in cache and str(cache[f"{name}/key"]) == _canonical(doc, spp):
+                return cache[f"{name}/radiance"], cache[f"{name}/variance"], int(cache[f"{name}/truncated"])
+    return _trace(name)
+
+
+def build_cache():
+    arrays = {}
+    for name in sorted(FAST):
+        radiance, variance, truncated = _trace(name)
+        doc, spp = _case_doc(name)
+        arrays.update({f"{name}/key": np.array(_canonical(doc, spp)), f"{name}/radiance": radiance,
+                       f"{name}/variance": variance, f"{name}/truncated": np.array(truncated)})
+    np.savez_compressed(PATH_TRACED, **arrays)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", sorted(FAST))
+def test_cached_path_traced_references_are_current(name):
+    """Traced again, a cached reference agrees with the cache within the two tracings' noise (the same paths on
+    this machine; another CPU's float32 rounding may turn some)."""
+    doc, spp = _case_doc(name)
+    with np.load(PATH_TRACED) as cache:
+        assert str(cache[f"{name}/key"]) == _canonical(doc, spp), "rebuild: the scene changed"
+        cached = cache[f"{name}/radiance"].astype(float)
+    radiance, variance, _ = _trace(name)
+    scale = np.sqrt(np.mean(cached ** 2))
+    noise = np.sqrt(2 * variance.mean()) / scale
+    assert np.sqrt(np.mean((radiance - cached) ** 2)) / scale <= max(3 * noise, 1e-6)
+
+
 @pytest.mark.parametrize("name", [pytest.param(n, marks=_marks(n)) for n in CASES])
 def test_matches_path_tracer(name):
     beta, absorption, phase, camera, lights, spp = CASES[name]
     doc = box_doc(beta, absorption, phase, camera, lights)
     scene = scatter_jax.load_scene(doc, dtype=jnp.float32)
-    layers = pathtrace_layers(scene, spp, supersample=2)
-    reference = np.asarray(layers["radiance"], float)
-    variance = np.asarray(layers["variance"], float)
+    reference, variance, truncated = _reference(name)
+    reference, variance = np.asarray(reference, float), np.asarray(variance, float)
     image = np.asarray(scatter_jax.render(scene), float)
     single = np.asarray(scatter_jax.render(scene, scattering="single"), float)
     mask = np.ones(reference.shape[:2], bool)
@@ -307,7 +366,7 @@ def test_matches_path_tracer(name):
     error = math.sqrt(max(rmse * rmse - noise * noise, 0.0))
     print(f"\n{name}: relative RMSE {rmse:.4f} (reference noise {noise:.4f}, without it {error:.4f}); single "
           f"scattering {single_rmse:.4f}; orders {scene.options.multiple.resolved}")
-    assert int(np.asarray(layers["truncated"]).sum()) == 0
+    assert truncated == 0
     assert noise < REFERENCE_NOISE_CEILING, "raise spp"
     assert single_rmse > 3 * ACCURACY  # multiple scattering matters in this scene
     assert error <= ACCURACY
@@ -535,3 +594,9 @@ def test_street_lamp_in_height_fog_against_the_path_tracer():
     assert mean_noise < 0.015, "raise spp"
     assert single_ratio < 0.8
     assert abs(ratio - 1.0) < 0.06
+
+
+if __name__ == "__main__":
+    if sys.argv[1:] != ["--build-cache"]:
+        sys.exit("usage: python tests/test_multiple_segmented.py --build-cache")
+    build_cache()
