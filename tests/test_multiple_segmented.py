@@ -4,7 +4,7 @@ written here, the project's path tracer and finite differences; order resolution
 The path-traced references are at 16×12 pixels with enough paths that their own relative noise is below 2%;
 the error compared with the 5% bound is the RMSE with that noise taken out in quadrature,
 sqrt(max(rmse² − noise², 0)). Those of the two cases `make test` runs (65536 and 16384 paths per pixel: 115 s
-and 29 s of the suite) are read from `tests/data/segmented_path_traced.npz`, written by
+and 29 s of the suite) and of the street lamp (56 s) are read from `tests/data/segmented_path_traced.npz`, written by
 `python tests/test_multiple_segmented.py --build-cache` with the scene document each was traced from: a
 changed scene is traced again in the test, and the slow test `test_cached_path_traced_references_are_current`
 traces them again and compares. Every other reference is traced in its test.
@@ -300,46 +300,62 @@ def _case_doc(name):
     return box_doc(beta, absorption, phase, camera, lights), spp
 
 
+def _street_lamp_doc():
+    from conftest import scene_document
+
+    doc = scene_document("fig10_street")
+    doc.pop("geometry")
+    doc["lights"] = [{k: v for k, v in doc["lights"][0].items() if k != "shadow_map_resolution"}]
+    doc["camera"].update(width=12, height=8, position=[0.5, -12.0, 2.2], look_at=[-5.5, 0.0, 3.0])
+    doc["render"] = {"scattering": "multiple", "samples": 128, "supersample": 2}
+    return doc
+
+
+# The cached references: name → (document, paths per pixel, dtype, path-tracer keywords).
+def _traced_cases():
+    cases = {name: (*_case_doc(name), "float32", {"supersample": 2}) for name in sorted(FAST)}
+    cases["street_lamp"] = (_street_lamp_doc(), 8192, "float64", {"seed": 4})
+    return cases
+
+
 def _trace(name):
-    """(radiance, variance, truncated paths) of case `name` by the path tracer, float32 as the test renders."""
-    doc, spp = _case_doc(name)
-    layers = pathtrace_layers(scatter_jax.load_scene(doc, dtype=jnp.float32), spp, supersample=2)
-    return (np.asarray(layers["radiance"], np.float32), np.asarray(layers["variance"], np.float32),
+    """(radiance, variance, truncated paths) of cached case `name` by the path tracer."""
+    doc, spp, dtype, keywords = _traced_cases()[name]
+    layers = pathtrace_layers(scatter_jax.load_scene(doc, dtype=jnp.dtype(dtype)), spp, **keywords)
+    return (np.asarray(layers["radiance"], dtype), np.asarray(layers["variance"], dtype),
             int(np.asarray(layers["truncated"]).sum()))
 
 
-def _canonical(doc, spp):
-    return json.dumps({"document": doc, "spp": spp}, sort_keys=True)
+def _key(name):
+    doc, spp, dtype, keywords = _traced_cases()[name]
+    return json.dumps({"document": doc, "spp": spp, "dtype": dtype, **keywords}, sort_keys=True)
 
 
 def _reference(name):
-    """The cached reference of case `name` where it was traced from this very document, else traced now."""
-    doc, spp = _case_doc(name)
+    """The cached reference of `name` where it was traced from this very document, else traced now."""
     if PATH_TRACED.exists():
         with np.load(PATH_TRACED) as cache:
-            if f"{name}/key" in cache and str(cache[f"{name}/key"]) == _canonical(doc, spp):
+            if f"{name}/key" in cache and str(cache[f"{name}/key"]) == _key(name):
                 return cache[f"{name}/radiance"], cache[f"{name}/variance"], int(cache[f"{name}/truncated"])
     return _trace(name)
 
 
 def build_cache():
     arrays = {}
-    for name in sorted(FAST):
+    for name in _traced_cases():
         radiance, variance, truncated = _trace(name)
-        doc, spp = _case_doc(name)
-        arrays.update({f"{name}/key": np.array(_canonical(doc, spp)), f"{name}/radiance": radiance,
+        arrays.update({f"{name}/key": np.array(_key(name)), f"{name}/radiance": radiance,
                        f"{name}/variance": variance, f"{name}/truncated": np.array(truncated)})
     np.savez_compressed(PATH_TRACED, **arrays)
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name", sorted(FAST))
+@pytest.mark.parametrize("name", [*sorted(FAST), "street_lamp"])
 def test_cached_path_traced_references_are_current(name):
     """Traced again, a cached reference agrees with the cache within the two tracings' noise (the same paths on
-    this machine; another CPU's float32 rounding may turn some)."""
-    doc, spp = _case_doc(name)
+    this machine; another CPU's rounding may turn some)."""
     with np.load(PATH_TRACED) as cache:
-        assert str(cache[f"{name}/key"]) == _canonical(doc, spp), "rebuild: the scene changed"
+        assert str(cache[f"{name}/key"]) == _key(name), "rebuild: the scene changed"
         cached = cache[f"{name}/radiance"].astype(float)
     radiance, variance, _ = _trace(name)
     scale = np.sqrt(np.mean(cached ** 2))
@@ -572,19 +588,12 @@ def test_street_lamp_in_height_fog_against_the_path_tracer():
     the region's image mean within 6% of the path tracer's (all orders), where single scattering is about 30%
     below it. The image mean, not the RMSE: a lamp inside the fog makes the tracer's per-pixel noise high
     (its next-event estimates near the lamp), its mean over the image steady."""
-    from conftest import scene_document
-
-    doc = scene_document("fig10_street")
-    doc.pop("geometry")
-    doc["lights"] = [{k: v for k, v in doc["lights"][0].items() if k != "shadow_map_resolution"}]
-    doc["camera"].update(width=12, height=8, position=[0.5, -12.0, 2.2], look_at=[-5.5, 0.0, 3.0])
-    doc["render"] = {"scattering": "multiple", "samples": 128, "supersample": 2}
+    doc = _street_lamp_doc()
     scene = scatter_jax.load_scene(doc, dtype=jnp.float64)
-    layers = pathtrace_layers(scene, 8192, seed=4)
-    reference = np.asarray(layers["radiance"])
+    reference, variance, _ = _reference("street_lamp")  # 8192 paths per pixel, cached
     mask = _light_pixel_mask(doc, doc["lights"][0]["position"])
     # The standard error of the reference's image mean (pixels independent).
-    mean_noise = float(np.sqrt(np.asarray(layers["variance"])[mask].sum()) / reference[mask].sum())
+    mean_noise = float(np.sqrt(variance[mask].sum()) / reference[mask].sum())
     image = np.asarray(scatter_jax.render(scene))
     single = np.asarray(scatter_jax.render(scene, scattering="single"))
     ratio = float(image[mask].mean() / reference[mask].mean())
