@@ -563,9 +563,15 @@ def corrected(error, noise):
     return float(math.sqrt(max(error * error - noise * noise, 0.0)))
 
 
-def evaluate(scene, reference):
+def evaluate(scene, reference, only=None, old=None):
+    """Render the methods and compare them with `reference`; with `only`, render just those methods and take
+    the others' figures from `old` (the last report's row for this very document and reference)."""
     document = scene["document"]
     methods = ["single", "segmented"] + (["lut"] if lut_serves(document) else [])
+    kept = []
+    if only and old:
+        kept = [m for m in methods if m not in only and m in old["error"]]
+        methods = [m for m in methods if m not in kept]
     row = {"name": scene["name"], "group": scene["group"], "batch": scene["batch"], "params": scene["params"],
            "view_angle_deg": view_angle_deg(document), "reference": str(reference["source"]),
            "reference_noise": float(reference["noise"]), "reference_spp": int(reference.get("spp", 0)),
@@ -589,6 +595,11 @@ def evaluate(scene, reference):
         row["error"][method] = corrected(raw, row["reference_noise"])
         row["channel_bias"][method] = [float(image[..., c].mean() / ref[..., c].mean() - 1.0) for c in range(3)]
         row["finite"][method] = bool(np.all(np.isfinite(image)))
+    for method in kept:
+        for key in ("error", "raw_error", "channel_bias", "finite"):
+            row[key][method] = old[key][method]
+        if "mitsuba" in row and method in old.get("mitsuba", {}).get("error", {}):
+            row["mitsuba"]["error"][method] = old["mitsuba"]["error"][method]
     return row
 
 
@@ -642,7 +653,7 @@ def measure_times(names=None):
         TIMES.write_text(json.dumps(times, indent=1))
 
 
-def report(names=None, fresh=False):
+def report(names=None, fresh=False, only=None, again=()):
     rows, missing = [], []
     times = json.loads(TIMES.read_text()) if TIMES.exists() else {}
     path = RESULTS / "multiple_validation.json"
@@ -658,13 +669,14 @@ def report(names=None, fresh=False):
         old = previous.get(scene["name"])
         mitsuba = (load_mitsuba(scene["name"], scene["document"]) is not None
                    and str(reference["source"]) != "mitsuba volpath")
-        if (not fresh and old and old.get("document") == _canonical(scene["document"])
+        same = (old and old.get("document") == _canonical(scene["document"])
                 and old["reference"] == str(reference["source"])
-                and old["reference_noise"] == float(reference["noise"]) and ("mitsuba" in old) == mitsuba):
+                and old["reference_noise"] == float(reference["noise"]) and ("mitsuba" in old) == mitsuba)
+        if not (fresh or scene["name"] in again) and same:
             row = old  # evaluated before against this very reference (--fresh renders again)
         else:
             start = time.perf_counter()
-            row = evaluate(scene, reference)
+            row = evaluate(scene, reference, only, old if same else None)
             row["evaluation_seconds"] = time.perf_counter() - start
             row["document"] = _canonical(scene["document"])
         timed = times.get(scene["name"])
@@ -892,6 +904,11 @@ def main():
                         "benchmarks/multiple_validation_disort.py")
     parser.add_argument("--fresh", action="store_true", help="with --report: render every scene again (else "
                         "a scene evaluated before against the same reference is taken from the last report)")
+    parser.add_argument("--only", action="append", choices=("single", "segmented", "lut"),
+                        help="with --report --fresh or --again: render only these methods again, the others' figures taken "
+                        "from the last report where the scene and its reference are unchanged (repeatable)")
+    parser.add_argument("--again", action="append", default=[], metavar="SCENE",
+                        help="with --report: render this scene again (as --fresh for it alone; repeatable)")
     parser.add_argument("--mitsuba", action="store_true", help="build the Mitsuba cross-checks (box fog)")
     parser.add_argument("--every-box", action="store_true", help="with --mitsuba: every box-fog scene")
     parser.add_argument("--report", action="store_true", help="render the methods and write the report")
@@ -910,7 +927,7 @@ def main():
     if args.mitsuba:
         build_mitsuba(args.scene, args.every_box)
     if args.report:
-        report(args.scene, args.fresh)
+        report(args.scene, args.fresh, args.only, set(args.again))
     if args.time:
         measure_times(args.scene)
 

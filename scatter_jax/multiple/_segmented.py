@@ -1,6 +1,6 @@
 r"""Multiple scattering, the "segmented" method: the paper's sec. III.B (Eq. 7–9) on a voxel grid of a bounded
 medium (`BoxFog`, `GridFog`), with δ-M scaling (Wiscombe 1977) and Nakajima & Tanaka's (1988) single-scattering
-correction for forward-peaked phases.
+correction for forward-peaked phases, less what it counts twice in the glow around the light.
 
 **The transport it discretises.** Write $J_v(\mathbf x, \boldsymbol\omega)$ for the radiance emitted per metre by
 order v (light scattered v times, propagating along ω), $S_v = J_v/\sigma_s$ for the in-scattered radiance per
@@ -45,12 +45,15 @@ the march applies σ_s T). Order 1 stays the marcher's exact single scattering; 
 to it — Nakajima & Tanaka's single scattering with the full phase and the scaled transmittances, less the
 exact one: the light scattered into the forward peak and then once toward the camera — is added to the
 source (`_forward_peak_factor`). Without that term the g = 0.8 boxes are 12–15% dark; with it they are within
-3% of the path tracer, seen from outside and from inside (docs/multiple_scattering.md).
+3% of the path tracer, seen from outside and from inside (docs/multiple_scattering.md). Seen toward the light
+it counts the paths that scatter only in the peak once per scattering; that excess, in the peak's own narrow
+lobe around the light's direction (`peak_lobe`), is taken off (`_forward_peak_factor`).
 
 **The view ray** adds $\beta\rho(\mathbf x)\,[\sum_k B_k(-\mathbf d)\,c_k(\mathbf x) + \sum_{lights}
-p(\mathbf a\cdot(-\mathbf d))\,F(\mathbf x)]$: the coefficients c (orders ≥ 2, with the view's δ-M factor) are
+(p(\mathbf a\cdot(-\mathbf d))\,F(\mathbf x) - K(\mathbf a\cdot(-\mathbf d))\,G(\mathbf x))]$: the
+coefficients c (orders ≥ 2, with the view's δ-M factor) are
 interpolated trilinearly to a `VIEW_UPSAMPLING`× finer grid (extrapolated linearly over the half voxel at the
-faces) and evaluated there toward the camera; the forward-peak factors F are computed on that grid; the march
+faces) and evaluated there toward the camera; the forward-peak factors F, G are computed on that grid; the march
 reads both at the nearest fine cell, for all of a ray's samples before its scan (see `march.march_ray`), and
 takes the phase at the ray's own scattering angle. Within a few fine cells of the camera, where the direction
 to the camera turns across a cell, the harmonics are evaluated with the ray's own direction instead
@@ -443,10 +446,11 @@ class SegmentedSource(MultipleSource):
     grid cells per axis over the box (filled by trilinear interpolation between the voxel centres), read by
     the march at the nearest fine cell, one row per sample:
 
-    - `table` (m³, 1 + lights, c): row 0 the δ-M diffuse orders' harmonics evaluated toward the camera from the
-      cell's centre (with the view ray's δ-M factor); row 1 + i light i's forward-peak single-scattering factor
-      $E(T'e^{f\beta\ell} - T)$ (`_forward_peak_factor`), which the march multiplies by the phase at the ray's
-      own scattering angle;
+    - `table` (m³, 1 + 2 lights, c): row 0 the δ-M diffuse orders' harmonics evaluated toward the camera from
+      the cell's centre (with the view ray's δ-M factor); rows 1 + 2i and 2 + 2i light i's forward-peak
+      single-scattering factors $F = E(T'e^{f\beta\ell} - T)$ and $G = EfT'(e^{f\beta\ell} - 1)$
+      (`_forward_peak_factor`), which the march multiplies by the phase p and by the peak's lobe K (`lobe`:
+      its squared width, `peak_lobe`) at the ray's own scattering angle;
     - `near_harmonics` (K, c) and `near_gradient` (3, K, c): the harmonics (with 1 − f) at `near_point` (the
       camera clamped into the box) and their gradient (m⁻¹), for `ray_correction`: within `near_radius` of
       the camera the direction to the camera turns across a cell, so there the ray's own direction is used.
@@ -464,6 +468,7 @@ class SegmentedSource(MultipleSource):
     near_radius: jax.Array
     camera_near: jax.Array
     forward_beta: jax.Array
+    lobe: jax.Array
     lights: tuple
     phase: object
     box_min: jax.Array
@@ -484,10 +489,19 @@ class SegmentedSource(MultipleSource):
         return jnp.clip(((position - self.box_min) * scale).astype(jnp.int32), 0, m - 1)
 
     def _phases(self, position, toward_camera):
-        """The phase at each light's scattering angle toward the camera (lights,)."""
-        # The light propagates along −to_light (`Light.arriving`, as for order 1 and the forward-peak factor).
-        return jnp.stack([self.phase.between(-toward_camera, light.arriving(position)[0])
-                          for light in self.lights])
+        """(p, K) at each light's scattering angle toward the camera (lights, 2): the phase and the forward
+        peak's lobe (`peak_lobe`)."""
+        # The light propagates along −to_light (`Light.arriving`, as for order 1 and the forward-peak factors).
+        out = []
+        for light in self.lights:
+            to_light = light.arriving(position)[0]
+            direction = -toward_camera
+            difference = direction - to_light
+            one_minus = 0.5 * jnp.dot(difference, difference)  # 1 − cos θ, without cancellation
+            w = self.lobe
+            lobe = jnp.exp(-2.0 * one_minus / w) / (math.pi * w * (1.0 - jnp.exp(-4.0 / w)))
+            out.append(jnp.stack([self.phase.between(direction, to_light), lobe]))
+        return jnp.stack(out)
 
     def _index(self, position):
         m = self.cells
@@ -495,17 +509,17 @@ class SegmentedSource(MultipleSource):
         return (cell[0] * m + cell[1]) * m + cell[2]
 
     def _from_row(self, row, phases):
-        """The source per unit β ρ (c,) from a table row (1 + lights, c) and the phases at each light's
-        scattering angle (lights,)."""
+        """The source per unit β ρ (c,) from a table row (1 + 2 lights, c) and each light's (p, K) at its
+        scattering angle (`_phases`, (lights, 2))."""
         # A truncated series (or the extrapolation to the faces) may dip below 0: radiance does not.
         value = jnp.maximum(row[0], 0.0)
         for i in range(len(self.lights)):
-            value = value + phases[i] * row[1 + i]
+            value = value + phases[i, 0] * row[1 + 2 * i] - phases[i, 1] * row[2 + 2 * i]
         return value
 
     def _value(self, position, toward_camera):
         """The table's source per unit β ρ at one position (c,)."""
-        row = self.table[self._index(position)]  # (1 + lights, c): one gather
+        row = self.table[self._index(position)]  # (1 + 2 lights, c): one gather
         return self._from_row(row, self._phases(position, toward_camera))
 
     def view_intervals(self, origin, direction):
@@ -549,12 +563,12 @@ class SegmentedSource(MultipleSource):
         t_enter, t_exit = ray_box(start, direction, self.box_min, self.box_max)
         length = jnp.maximum(t_exit - t_enter, 0.0)
         at = t_enter + (jnp.arange(reads, dtype=positions.dtype) + 0.5) / reads * length
-        rows = self.table[jax.vmap(self._index)(start + at[:, None] * direction)]  # (reads, 1 + lights, c)
+        rows = self.table[jax.vmap(self._index)(start + at[:, None] * direction)]  # (reads, 1 + 2 lights, c)
         t = (positions - start) @ direction
         index = jnp.clip(jnp.floor((t - t_enter) / jnp.where(length > 0, length, 1.0) * reads), 0, reads - 1)
-        held = rows[index.astype(jnp.int32)]  # (n, 1 + lights, c)
+        held = rows[index.astype(jnp.int32)]  # (n, 1 + 2 lights, c)
         # The phase at each sample's own scattering angle: near a lamp it turns faster than the reads go.
-        phases = jax.vmap(lambda x: self._phases(x, -direction))(positions)  # (n, lights)
+        phases = jax.vmap(lambda x: self._phases(x, -direction))(positions)  # (n, lights, 2)
         values = jax.vmap(self._from_row)(held, phases)
         values = jnp.where(self._inside(positions)[:, None], values, 0.0)
         return self.beta * densities[self.medium_index][0][:, None] * values
@@ -910,9 +924,10 @@ def build_medium(index, medium, media, scene, options, orders, lights=None) -> S
         (-1,) + total.shape[1:])
     fine_total = fine_total * (1.0 - forward)
     radiance = jnp.sum(angular_basis(toward_camera)[:, :, None] * fine_total, axis=1) * view_gain
-    forward_factors = jnp.stack([_forward_peak_factor(fine, view_gain, media, light, medium, forward_beta)
-                                 for light in lights])
-    table = jnp.concatenate([radiance[:, None, :], jnp.moveaxis(forward_factors, 0, 1)], axis=1)
+    forward_factors = [_forward_peak_factor(fine, view_gain, media, light, medium, forward_beta, forward)
+                       for light in lights]
+    table = jnp.concatenate([radiance[:, None, :]] + forward_factors, axis=1)
+    lobe = peak_lobe(phase, dtype)
     medium_spacing = (medium.box_max - medium.box_min) / cells
     near_radius = NEAR_CAMERA_RADIUS_CELLS * jnp.max(medium_spacing)
     # The camera clamped into the box: the camera's distance to the box is its distance to that point (0
@@ -930,7 +945,7 @@ def build_medium(index, medium, media, scene, options, orders, lights=None) -> S
     near_gradient = (probed[1:4] - probed[4:7]) / (2.0 * step)
     return SegmentedSource(table=table, near_point=near_point, near_harmonics=probed[0], near_gradient=near_gradient,
                            near_radius=near_radius, camera_near=camera_near, forward_beta=forward_beta,
-                           lights=lights, confined=medium.confined,
+                           lobe=lobe, lights=lights, confined=medium.confined,
                            phase=phase, box_min=medium.box_min, box_max=medium.box_max, beta=beta, cells=cells,
                            medium_index=index)
 
@@ -947,18 +962,53 @@ def _scaled_light(x, media, light, medium, forward_beta):
     return irradiance, transmittance, transmittance * jnp.exp(forward_beta * own), -to_light
 
 
-def _forward_peak_factor(points, view_gain, media, light, medium, forward_beta):
-    r"""$E\,(T'_{light}\,e^{f\beta\ell} - T_{light})$ at `points` (n, c); times the phase at the scattering angle
-    it is Nakajima & Tanaka's (1988) single scattering in the δ-M medium (full phase, scaled transmittances)
-    less the marcher's exact one, per unit σ_s and view transmittance: the light scattered into the forward
-    peak (which δ-M keeps in the beam) and then once toward the camera. Without it the g = 0.8 boxes are
-    12–15% dark."""
+def _forward_peak_factor(points, view_gain, media, light, medium, forward_beta, forward):
+    r"""(n, 2, c) at `points`: $F = E\,(T'_{light}e^{f\beta\ell} - T_{light})$ and $G = E\,f\,T'_{light}
+    (e^{f\beta\ell} - 1)$, per unit σ_s and view transmittance (ℓ the column to the camera). The march adds
+    $p(\theta)F - K(\theta)G$ at the ray's scattering angle θ.
+
+    pF is Nakajima & Tanaka's (1988) single scattering in the δ-M medium (full phase, scaled transmittances)
+    less the marcher's exact one: the light scattered into the forward peak (which δ-M keeps in the beam) and
+    then once toward the camera. Without it the g = 0.8 boxes are 12–15% dark.
+
+    KG takes off what pF counts twice. With the peak as unscattered light, a path that scatters only in the
+    peak, N times, is a ray along the light's direction, and pF counts it once for each of its N scatterings
+    taken as "the" one toward the camera, the others as the beam's on either leg: along a column of peak
+    optical thickness a, $a e^a$ where those paths add up to $e^a - 1$. Counted once, at its last scattering
+    (no peak scattering after it on the view leg), the excess is $f\,T'(e^{f\beta\ell} - 1)$ times the peak's
+    own angular shape, K (`peak_lobe`): confined to the glow around the light, where the peak is not the δ
+    δ-M makes it (at g = 0.8, f = g⁴ = 0.41 of the scattering). Seen toward the sun through an HG 0.8 box of
+    τ 3 (camera outside, 9° from the sun) pF alone was 93% of the reference's image mean, the image 55% too
+    bright, 72% off; with KG 16% (+11%). At other angles K vanishes, and with it the change. Taking the
+    excess with δ-M's whole peak $(p - (1 - f)p')/f$ instead of K (it is no positive lobe: at 98° it is 80%
+    of an HG 0.77 phase) made the flat g ≥ 0.8 slabs darker (box08 81% off, the HG 0.9 slab 28%); spreading
+    the peak's scatterings by its Legendre moments (a Poisson sum, exact for collinear legs) rang at side
+    angles (docs/multiple_scattering.md)."""
 
     def one(x, gain):
         irradiance, transmittance, scaled, _ = _scaled_light(x, media, light, medium, forward_beta)
-        return irradiance * (scaled * gain - transmittance)
+        return jnp.stack([irradiance * (scaled * gain - transmittance),
+                          irradiance * forward * scaled * (gain - 1.0)])
 
     return jax.vmap(one)(points, view_gain)
+
+
+def peak_lobe(phase, dtype):
+    r"""w (sr): the squared angular width of the forward peak's lobe K, $K(\theta) = e^{-2(1 - \cos\theta)/w} /
+    (\pi w(1 - e^{-4/w}))$ (normalised on the sphere; $\approx e^{-\theta^2/w}/\pi w$, the small-angle Gaussian),
+    whose forward value is δ-M's peak's, $p_f(1) = (p(1) - (1 - f)p'(1))/f$: $w = 1/(\pi p_f(1))$ (e.g. HG 0.8:
+    11° wide, 0.9: 7°). The peak's weight f and its low moments are δ-M's; its width, which δ-M leaves out,
+    is set by the one number of the peak a δ-M phase keeps exact at the forward direction. 1 where f = 0 (no
+    peak). Traced in the phase's parameters."""
+    p_l = phase_legendre_coefficients(phase, dtype, degree=SH_DEGREE + 1)
+    l = jnp.arange(SH_DEGREE + 2, dtype=dtype)
+    chi = 4.0 * math.pi * p_l / (2.0 * l + 1.0)
+    forward = jnp.clip(chi[SH_DEGREE + 1], 0.0, MAX_FORWARD_FRACTION)
+    scaled_forward = jnp.sum((chi[:-1] - forward) * (2.0 * l[:-1] + 1.0)) / (4.0 * math.pi)  # (1 − f) p′(1)
+    one = jnp.ones((), dtype)
+    peak = (phase.of_angle(one, 0.0 * one, 2.0 * one) - scaled_forward) / jnp.where(forward > 0, forward, 1.0)
+    peak = jnp.maximum(peak, 1.0 / math.pi)
+    return jnp.where(forward > 0, 1.0 / (math.pi * peak), 1.0)
 
 
 def _fine_centres(medium, cells):
