@@ -246,7 +246,8 @@ def report():
     _, tail = rest.split("<!-- /recovery-table -->", 1)
     note = (f"Measured by `python benchmarks/recovery.py` (float32, 32×24, the campaign's render settings: 128 "
             f"samples, supersample 2, the default `segmented` method) on {', '.join(sorted(machines))}, 2 cores "
-            f"shared with other work (load average 7–16 at the fits' ends: other jobs' processes); time: the wall clock of "
+            f"(the fogs' multiple-scattering fits of 2026-12-23 with nothing else running; the rest shared with other work, "
+            f"load average 7–16 at the fits' ends); time: the wall clock of "
             f"the whole `fitting.fit` call (compilation, the LM steps, the final Jacobian and render), with XLA's "
             f"compilation in brackets — 0 s where the fit reused the previous case's compiled functions (same "
             f"structure). β error relative, g error absolute; rel. RMSE: the fitted image against the target. ✗: "
