@@ -22,7 +22,8 @@ process; fog_hg 562 s, sky_sun30_ground03 348 s) on this project's 2-core AMD EP
 render, its JVP and the solver's steps (the study measured 272 s and 171 s of compilation for these two).
 That is ten times the issue's 90 s for the pair; no cheaper configuration was found in this session (fog_hg
 at 16×12 with supersample 1 and 32 samples compiled for 207 s; at 16×12 with grid 4 and no tail, 237 s).
-So the pair is marked `slow` only (`make test-all` runs it), not `ci`. See docs/recovery.md.
+On 2026-12-23 with nothing else running (the suite's XLA flags, one process): 204 s (fog_hg 53 s,
+sky_sun30_ground03 150 s). So the pair is marked `slow` only (`make test-all` runs it), not `ci`. See docs/recovery.md.
 """
 
 from __future__ import annotations
