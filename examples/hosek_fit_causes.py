@@ -26,14 +26,13 @@ by region) and prints a table of the median residual per variant.
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import json
 import os
 import platform
-import sys
 import time
 from pathlib import Path
 
+import hosek_fit_table as T  # examples/ is on sys.path when this runs as a script
 import numpy as np
 
 import fitting
@@ -45,15 +44,6 @@ ROWS = ((2, 15), (4, 15), (8, 15), (2, 30), (4, 30), (8, 30))  # (turbidity, sun
 VARIANTS = ("baseline", "ground_0", "hg", "mie_h_2400", "spectral", "no_ozone", "angstrom_1.3", "mie_absorption_0")
 
 
-def _table_module():
-    spec = importlib.util.spec_from_file_location("hosek_fit_table", ROOT / "examples" / "hosek_fit_table.py")
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module
-    spec.loader.exec_module(module)
-    return module
-
-
-T = _table_module()
 
 
 def document(variant, elevation, size, samples, beta=None, g=None):

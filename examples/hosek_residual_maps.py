@@ -12,13 +12,12 @@ the 10° horizon band of the table's regions. Writes docs/hosek_residual_maps.pn
 from __future__ import annotations
 
 import csv
-import importlib.util
-import sys
 from pathlib import Path
 
 import matplotlib
 
 matplotlib.use("Agg")
+import hosek_fit_table as T  # noqa: E402  (examples/ is on sys.path when this runs as a script)
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
@@ -30,16 +29,7 @@ ROWS = ((2, 15), (4, 15), (8, 15), (2, 60), (4, 60), (8, 60))
 LUMINANCE = np.array([0.2126, 0.7152, 0.0722])  # linear sRGB (Rec. 709) luminance weights
 
 
-def _table():
-    spec = importlib.util.spec_from_file_location("hosek_fit_table", ROOT / "examples" / "hosek_fit_table.py")
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module
-    spec.loader.exec_module(module)
-    return module
-
-
 def main():
-    T = _table()
     rows = {(int(r["turbidity"]), int(float(r["elevation_deg"]))): r
             for r in csv.DictReader((ROOT / "data" / "hosek_fit_table.csv").open())
             if r["scattering"] == "multiple" and int(r["wavelengths"] or 0) == 0 and r["exposure"] == "rgb"}
