@@ -14,7 +14,7 @@ Relative RMSE over all pixels and channels against `pathtrace(scene, REFERENCE_S
 reference's own noise (its estimated relative RMSE) is reported with it, so an error near it is noise.
 References are cached in `benchmarks/results/multiple_error_references.npz` with their scene parameters, so a
 rerun of the methods is quick (`--refresh` recomputes them). Time per frame: the median of `REPEATS` renders
-after a warm-up (wall clock; the machine is a loaded 2-core Xeon). Writes multiple_error.json, .md and
+after a warm-up (wall clock, on the CPU the table names). Writes multiple_error.json, .md and
 docs/multiple_error.png. Usage: `python benchmarks/multiple_error.py [--refresh]`.
 """
 
@@ -22,6 +22,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
+import platform
 import statistics
 import sys
 import time
@@ -110,6 +112,14 @@ def methods(scene):
     return listing
 
 
+def _cpu():
+    if Path("/proc/cpuinfo").exists():
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    return platform.processor() or platform.machine()
+
+
 def main():
     parser = argparse.ArgumentParser()
     parser.add_argument("--refresh", action="store_true", help="recompute the path-traced references")
@@ -136,7 +146,7 @@ def main():
     (RESULTS / "multiple_error.json").write_text(json.dumps(summary, indent=1))
     lines = [f"Relative RMSE against the path tracer ({REFERENCE_SPP} spp, its own noise in the 'ref. noise' "
              f"column), box fog {WIDTH}×{HEIGHT}, {SAMPLES} samples, supersample {SUPERSAMPLE}; time per frame "
-             "(median wall clock, loaded 2-core Xeon) in the last columns.", "",
+             f"(median wall clock, {_cpu()}, {os.cpu_count()} cores) in the last columns.", "",
              "| τ | albedo | g | ref. noise | orders (auto) | " + " | ".join(names) + " | "
              + " | ".join(f"t {n} (ms)" for n in ("single", "segmented")) + " |",
              "|" + "---|" * (5 + len(names) + 2)]
