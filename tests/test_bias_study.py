@@ -10,6 +10,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -23,6 +24,8 @@ def _study_module():
     return module
 
 
+# Slow (58–68 s of make test's CPU, the suite's largest single test); `make test-all` runs it.
+@pytest.mark.slow
 def test_single_scattering_posterior_is_biased_at_tau_3_and_multiple_is_not():
     B = _study_module()
     # Small and short: 6×4 px, 60 steps; β's prior [β/3, 3β] and the target's 8 orders (0.02% from all 32 at
