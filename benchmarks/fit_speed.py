@@ -94,6 +94,7 @@ def straightforward(scene, target):
 
     solver = optx.LevenbergMarquardt(rtol=TOLERANCE, atol=TOLERANCE)
     x0 = jnp.asarray([math.log(BETA0), G0, 0.0, 0.0, 0.0], jnp.float32)
+
     @jax.jit
     def solve(x):
         solution = optx.least_squares(residuals, solver, x, max_steps=MAX_STEPS, throw=False)
@@ -130,10 +131,10 @@ def main():
         summary[name]["time_over_straightforward"] = summary[name]["median_s"] / base["median_s"]
         summary[name]["beta_over_straightforward"] = summary[name]["beta"] / base["beta"]
         summary[name]["g_minus_straightforward"] = summary[name]["g"] - base["g"]
-    cpu = next((line.split(":", 1)[1].strip() for line in Path("/proc/cpuinfo").read_text().splitlines()
-                if line.startswith("model name")), "unknown") if Path("/proc/cpuinfo").exists() else "unknown"
+    from render_times import machine_description  # benchmarks/ is the script's folder
+
     result = {"size": args.size, "repeats": args.repeats, "turbidity": TURBIDITY, "elevation_deg": ELEVATION_DEG,
-              "tolerance": TOLERANCE, "cpu": cpu, "cpus": os.cpu_count(), "fits": summary}
+              "tolerance": TOLERANCE, "machine": machine_description(), "fits": summary}
     Path(args.out).write_text(json.dumps(result, indent=1))
     for name in NAMES:
         s = summary[name]

@@ -22,8 +22,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import platform
 import statistics
 import sys
 import time
@@ -38,6 +36,7 @@ from scatter_jax.integrate._pathtrace import pathtrace_layers
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
 from helpers import relative_rmse  # noqa: E402  (tests/helpers.py: the one home of relative RMSE)
+from render_times import machine_description  # noqa: E402  (benchmarks/ is the script's folder)
 
 RESULTS = ROOT / "benchmarks" / "results"
 TAUS = (0.3, 1.0, 3.0, 10.0)
@@ -112,14 +111,6 @@ def methods(scene):
     return listing
 
 
-def _cpu():
-    if Path("/proc/cpuinfo").exists():
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    return platform.processor() or platform.machine()
-
-
 def main():
     parser = argparse.ArgumentParser()
     parser.add_argument("--refresh", action="store_true", help="recompute the path-traced references")
@@ -146,7 +137,7 @@ def main():
     (RESULTS / "multiple_error.json").write_text(json.dumps(summary, indent=1))
     lines = [f"Relative RMSE against the path tracer ({REFERENCE_SPP} spp, its own noise in the 'ref. noise' "
              f"column), box fog {WIDTH}×{HEIGHT}, {SAMPLES} samples, supersample {SUPERSAMPLE}; time per frame "
-             f"(median wall clock, {_cpu()}, {os.cpu_count()} cores) in the last columns.", "",
+             f"(median wall clock, {machine_description()}) in the last columns.", "",
              "| τ | albedo | g | ref. noise | orders (auto) | " + " | ".join(names) + " | "
              + " | ".join(f"t {n} (ms)" for n in ("single", "segmented")) + " |",
              "|" + "---|" * (5 + len(names) + 2)]
