@@ -365,16 +365,16 @@ def test_cached_path_traced_references_are_current(name):
 
 @pytest.mark.parametrize("name", [pytest.param(n, marks=_marks(n)) for n in CASES])
 def test_matches_path_tracer(name):
-    beta, absorption, phase, camera, lights, spp = CASES[name]
-    doc = box_doc(beta, absorption, phase, camera, lights)
+    doc, _ = _case_doc(name)
     scene = scatter_jax.load_scene(doc, dtype=jnp.float32)
     reference, variance, truncated = _reference(name)
     reference, variance = np.asarray(reference, float), np.asarray(variance, float)
     image = np.asarray(scatter_jax.render(scene), float)
     single = np.asarray(scatter_jax.render(scene, scattering="single"), float)
     mask = np.ones(reference.shape[:2], bool)
-    if lights and lights[0]["kind"] != "directional":
-        mask = _light_pixel_mask(doc, lights[0]["position"])
+    light = doc["lights"][0]  # box_doc's directional light unless the case names a lamp
+    if light["kind"] != "directional":
+        mask = _light_pixel_mask(doc, light["position"])
     scale = np.sqrt(np.mean(reference[mask] ** 2))
     noise = float(np.sqrt(variance[mask].mean()) / scale)
     rmse = float(np.sqrt(np.mean((image[mask] - reference[mask]) ** 2)) / scale)
