@@ -59,11 +59,13 @@ def test_closed_form_gradients_match_central_differences():
         changed = eqx.tree_at(where, scene, (x[:3], x[3], x[4]))
         return jnp.sum(weights * sj.render(changed, closed_form=True))
 
-    grad = np.asarray(jax.grad(loss)(jnp.asarray(x0)))
+    value_and_grad = jax.jit(jax.value_and_grad(loss))  # one compilation for the gradient and the differences
+    grad = np.asarray(value_and_grad(jnp.asarray(x0))[1])
+    value = lambda x: float(value_and_grad(jnp.asarray(x))[0])  # noqa: E731
     for k in range(5):
         h = 1e-6 * max(abs(x0[k]), 1e-3)
         step = np.where(np.arange(5) == k, h, 0.0)
-        numeric = (float(loss(jnp.asarray(x0 + step))) - float(loss(jnp.asarray(x0 - step)))) / (2 * h)
+        numeric = (value(x0 + step) - value(x0 - step)) / (2 * h)
         assert abs(numeric - grad[k]) <= 1e-6 * abs(grad[k]) + 1e-12, (k, grad[k], numeric)
 
 

@@ -65,10 +65,12 @@ def test_gradient_matches_central_difference(field, weighted):
         return jnp.sum(weights * image)
 
     start = time.perf_counter()
-    grad = np.asarray(jax.grad(loss)(jnp.asarray(x0)))
+    # One compilation: the value and the gradient together (the central differences use the value).
+    value_and_grad = jax.jit(jax.value_and_grad(loss))
+    grad = np.asarray(value_and_grad(jnp.asarray(x0))[1])
     grad_seconds = time.perf_counter() - start
     step = 1e-5 * float(np.max(np.abs(x0)))
-    numeric = central_difference(lambda x: loss(x), x0, step)
+    numeric = central_difference(lambda x: value_and_grad(jnp.asarray(x))[0], x0, step)
     error = relative_error(grad, numeric)
     print(f"{field} ({'weighted' if weighted else 'sum'}): grad {grad}, FD {numeric}, relative error "
           f"{error:.1e}, grad took {grad_seconds:.1f} s")

@@ -314,18 +314,20 @@ def test_gradients_match_central_differences(field, light_columns):
         return jnp.sum(weights * scatter_jax.render(eqx.tree_at(where, scene, jnp.asarray(value))))
 
     x0 = np.asarray(where(scene))
+    # One compilation: the value and the gradient together (the central differences use the value).
+    value_and_grad = jax.jit(jax.value_and_grad(loss))
+    grad = np.asarray(value_and_grad(jnp.asarray(x0))[1])
+    value = lambda x: value_and_grad(jnp.asarray(x))[0]  # noqa: E731
     if field == "density":  # a few elements of the grid: the gradient through the trilinear weights
-        grad = np.asarray(jax.grad(loss)(jnp.asarray(x0)))
         for index in [(1, 2, 1), (4, 3, 2)]:
             def along(v, index=index):
                 x = x0.copy()
                 x[index] = v
-                return loss(x)
+                return value(x)
             fd = central_difference(along, x0[index], 1e-5)
             assert abs(grad[index] - fd) <= 1e-5 * abs(fd) + 1e-12, (index, grad[index], fd)
         return
-    grad = np.asarray(jax.grad(loss)(jnp.asarray(x0)))
-    fd = central_difference(loss, x0, 1e-5 * max(float(np.max(np.abs(x0))), 1e-3))
+    fd = central_difference(value, x0, 1e-5 * max(float(np.max(np.abs(x0))), 1e-3))
     assert relative_error(grad, fd, floor=1e-6 * np.max(np.abs(fd))) < 1e-5
 
 

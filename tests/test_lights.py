@@ -159,10 +159,11 @@ def test_camera_inside_the_light_volumes_and_gradients():
                         (jnp.full(3, beta), g, rho))
         return jnp.sum(sj.render(s, samples=32))
 
-    grads = jax.grad(total, argnums=(0, 1, 2))(BETA, G, 1.0)
+    value_and_grads = jax.jit(jax.value_and_grad(total, argnums=(0, 1, 2)))  # one compilation for both
+    grads = value_and_grads(BETA, G, 1.0)[1]
     assert all(np.isfinite(float(x)) for x in grads)
     h = 1e-6
-    fd = (total(BETA + h, G, 1.0) - total(BETA - h, G, 1.0)) / (2 * h)
+    fd = (value_and_grads(BETA + h, G, 1.0)[0] - value_and_grads(BETA - h, G, 1.0)[0]) / (2 * h)
     assert float(grads[0]) == pytest.approx(float(fd), rel=1e-5)
 
 

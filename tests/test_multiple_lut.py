@@ -356,11 +356,12 @@ def test_gradients_match_finite_differences_and_do_not_recompile():
         return jnp.sum(scatter_jax.render(scene))
 
     rho0, g0 = jnp.asarray(1.0, jnp.float64), jnp.asarray(0.6, jnp.float64)
-    grads = jax.grad(image_sum, argnums=(0, 1))(rho0, g0)
-    image_sum(rho0, g0)
+    # One compilation: the value and the gradient together (the central differences use the value).
+    value_and_grads = jax.jit(jax.value_and_grad(image_sum, argnums=(0, 1)))
+    grads = value_and_grads(rho0, g0)[1]
     count = trace_count()
-    fd_rho = central_difference(lambda r: image_sum(jnp.asarray(r, jnp.float64), g0), 1.0, 1e-4)
-    fd_g = central_difference(lambda g: image_sum(rho0, jnp.asarray(g, jnp.float64)), 0.6, 1e-4)
+    fd_rho = central_difference(lambda r: value_and_grads(jnp.asarray(r, jnp.float64), g0)[0], 1.0, 1e-4)
+    fd_g = central_difference(lambda g: value_and_grads(rho0, jnp.asarray(g, jnp.float64))[0], 0.6, 1e-4)
     assert trace_count() == count  # new values, same compiled render
     np.testing.assert_allclose(float(grads[0]), fd_rho, rtol=1e-5)
     np.testing.assert_allclose(float(grads[1]), fd_g, rtol=1e-5)

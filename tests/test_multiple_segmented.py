@@ -420,9 +420,10 @@ def _region_scene():
 
 @pytest.mark.parametrize("case", ["box", "region"])
 def test_gradients_match_central_differences(case):
-    """d/dβ (3 channels), d/dg and d/dρ of the multiple-scattering part of a small image (one compilation of
-    the gradient, one of the image), against central differences: a box fog's, and the part that a spot
-    lamp's region adds in a height fog."""
+    """d/dβ (3 channels), d/dg and d/dρ of the multiple-scattering part of a small image against central
+    differences: a box fog's, and the part that a spot lamp's region adds in a height fog. One compilation:
+    the value and the gradient together (the central differences use the value; compiling the image alone
+    as well cost 5 s of the test)."""
     scene = _small_scene() if case == "box" else _region_scene()
     where = lambda s: (s.media[0].beta, s.media[0].phase.g, s.media[0].rho)  # noqa: E731
     x0 = np.concatenate([np.ravel(np.asarray(v)) for v in where(scene)])
@@ -434,8 +435,10 @@ def test_gradients_match_central_differences(case):
         return jnp.sum(weights * (scatter_jax.render(updated, samples=16)
                                   - scatter_jax.render(updated, samples=16, scattering="single")))
 
-    grad = np.asarray(jax.grad(multiple_part)(jnp.asarray(x0)))
-    numeric = np.array([central_difference(lambda t, k=k: multiple_part(np.where(np.arange(5) == k, t, x0)),
+    value_and_grad = jax.jit(jax.value_and_grad(multiple_part))
+    grad = np.asarray(value_and_grad(jnp.asarray(x0))[1])
+    value = lambda x: value_and_grad(jnp.asarray(x, jnp.float64))[0]  # noqa: E731
+    numeric = np.array([central_difference(lambda t, k=k: value(np.where(np.arange(5) == k, t, x0)),
                                            x0[k], 1e-5 * abs(x0[k])) for k in range(5)])
     assert np.all(np.abs(numeric) > 0)
     assert relative_error(grad, numeric) < 1e-5

@@ -223,8 +223,10 @@ def test_gradients_with_lights_and_shadows_match_finite_differences(field):
         return jnp.sum(weights * scatter_jax.render(eqx.tree_at(where, scene, jnp.asarray(x, F64))))
 
     x0 = np.asarray(where(scene))
-    grad = np.asarray(jax.grad(loss)(jnp.asarray(x0)))
-    numeric = central_difference(loss, x0, 1e-5 * float(np.max(np.abs(x0))))
+    value_and_grad = jax.jit(jax.value_and_grad(loss))  # one compilation for the gradient and the differences
+    grad = np.asarray(value_and_grad(jnp.asarray(x0))[1])
+    numeric = central_difference(lambda x: value_and_grad(jnp.asarray(x))[0], x0,
+                                 1e-5 * float(np.max(np.abs(x0))))
     assert np.all(np.isfinite(grad)) and np.all(np.abs(numeric) > 0)
     assert relative_error(grad, numeric) <= 1e-5
 
