@@ -20,6 +20,12 @@ if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
     _cache = tempfile.mkdtemp(prefix="scatter_jax_test_xla_cache_")
     os.environ["JAX_COMPILATION_CACHE_DIR"] = _cache
     atexit.register(shutil.rmtree, _cache, ignore_errors=True)
+# A scratch folder for this run, shared the same way (the float32 ISA reruns share their float64 references
+# in it) and removed by the process that made it.
+if "SCATTER_JAX_TEST_SCRATCH" not in os.environ:
+    _scratch = tempfile.mkdtemp(prefix="scatter_jax_test_scratch_")
+    os.environ["SCATTER_JAX_TEST_SCRATCH"] = _scratch
+    atexit.register(shutil.rmtree, _scratch, ignore_errors=True)
 # Every program, not only those over a second: a subprocess's many small ones too (as the CLI keeps them).
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
 # Most of the suite's time is XLA compiling for the CPU, most of that LLVM optimising the generated code: the
@@ -41,6 +47,7 @@ jax.config.update("jax_persistent_cache_min_compile_time_secs",
 
 import jax.numpy as jnp  # noqa: E402
 import pytest  # noqa: E402
+from helpers import FLOAT32_SELECTION  # noqa: E402
 
 import scatter_jax  # noqa: E402
 
@@ -63,3 +70,16 @@ def load_scene():
         return scatter_jax.load_scene(source, dtype=dtype)
 
     return _load
+
+
+def pytest_collection_modifyitems(config, items):
+    """Where test_float32_isa.py's native run is collected, the float32 selection runs there (at the default
+    optimisation level, as users compile) and not again here at level 0."""
+    if os.environ.get("SCATTER_JAX_TEST_OPTIMISED") == "1" or not any(
+            item.path.name == "test_float32_isa.py" and "native" in item.name for item in items):
+        return
+    selection = set(FLOAT32_SELECTION)
+    dropped = [item for item in items if f"{item.path.name}::{item.originalname}" in selection]
+    if dropped:
+        config.hook.pytest_deselected(items=dropped)
+        items[:] = [item for item in items if item not in set(dropped)]

@@ -4,6 +4,19 @@ from __future__ import annotations
 
 import numpy as np
 
+# Every test that compares a float32 render or phase with float64 (tolerances stated beside each), as
+# `file::function` under tests/. test_float32_isa.py runs them at XLA's default optimisation level under the
+# machine's own ISA and three restricted ones; where it runs, conftest.py leaves them out of the suite's own
+# level-0 run (the default-level native run checks the same and more).
+FLOAT32_SELECTION = [
+    "test_hard_cases.py::test_float32_matches_float64",
+    "test_hard_cases.py::test_tiny_and_huge_boxes",
+    "test_hard_cases.py::test_henyey_greenstein_range_ends",
+    "test_hard_cases.py::test_rays_tangent_to_spheres",
+    "test_phase.py::test_between_holds_the_peak_in_float32",
+    "test_phase.py::test_normalised_float32",
+]
+
 
 def central_difference(f, x, h):
     """Central finite difference of a scalar function f at x (scalar or array), step h.

@@ -5,7 +5,9 @@ differently: a float32 test that passes on one machine by luck of rounding fails
 g = 0.999 was off by 15.5% on AMD EPYC and within 1e-4 on Intel Xeon). `--xla_cpu_max_isa` reproduces those
 differences on this machine, so each float32 tolerance is checked against every code path a CI machine may
 take. All four runs here (the machine's own ISA and three restricted ones) compile at XLA's default backend
-optimisation level, as users' renders do; the rest of the suite compiles at level 0 (conftest.py).
+optimisation level, as users' renders do; the rest of the suite compiles at level 0 (conftest.py), and a
+run that includes this file leaves the selection (helpers.FLOAT32_SELECTION) out of its own level-0 pass:
+pytest reports them as deselected, and the native run here is the same check at the users' level.
 """
 
 from __future__ import annotations
@@ -16,17 +18,9 @@ import sys
 from pathlib import Path
 
 import pytest
+from helpers import FLOAT32_SELECTION
 
 TESTS = Path(__file__).resolve().parent
-# Every test that compares a float32 render or phase with float64 (tolerances stated beside each).
-SELECTION = [
-    "test_hard_cases.py::test_float32_matches_float64",
-    "test_hard_cases.py::test_tiny_and_huge_boxes",
-    "test_hard_cases.py::test_henyey_greenstein_range_ends",
-    "test_hard_cases.py::test_rays_tangent_to_spheres",
-    "test_phase.py::test_between_holds_the_peak_in_float32",
-    "test_phase.py::test_normalised_float32",
-]
 
 
 def _flags(isa):
@@ -38,8 +32,12 @@ def _flags(isa):
 
 @pytest.mark.parametrize("isa", [None, "SSE4_2", "AVX", "AVX2"], ids=["native", "SSE4_2", "AVX", "AVX2"])
 def test_float32_tolerances_hold_under_restricted_isa(isa):
-    env = dict(os.environ, XLA_FLAGS=_flags(isa), SCATTER_JAX_TEST_OPTIMISED="1")
+    # The float64 references of test_float32_matches_float64 are shared by the four reruns (see there), in
+    # the run's scratch folder (conftest.py: shared by the workers, removed at exit).
+    references = Path(os.environ["SCATTER_JAX_TEST_SCRATCH"]) / "float64_references"
+    env = dict(os.environ, XLA_FLAGS=_flags(isa), SCATTER_JAX_TEST_OPTIMISED="1",
+               SCATTER_JAX_FLOAT64_REFERENCES=str(references))
     command = [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-p", "no:xdist",
-               *SELECTION]
+               *FLOAT32_SELECTION]
     result = subprocess.run(command, cwd=TESTS, env=env, capture_output=True, text=True, timeout=900)
     assert result.returncode == 0, result.stdout[-4000:] + result.stderr[-2000:]

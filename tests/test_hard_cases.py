@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
+from pathlib import Path
 
 import equinox as eqx
 import jax
@@ -417,11 +419,29 @@ ORDINARY = {
 }
 
 
+def _float64_reference(kind, document):
+    """(image, grads) in float64. Under test_float32_isa.py's reruns (SCATTER_JAX_FLOAT64_REFERENCES names a
+    folder they share) the first rerun to reach a scene saves them and the others read them: float64 differs
+    between ISAs by ~1e-15 relative, ten orders below what is compared, and it halves each rerun's compiling."""
+    folder = os.environ.get("SCATTER_JAX_FLOAT64_REFERENCES")
+    path = Path(folder) / f"{kind}.npz" if folder else None
+    if path is not None and path.exists():
+        with np.load(path) as saved:
+            return saved["image"], tuple(saved[f"grad{i}"] for i in range(3))
+    _, _, image, grads = evaluate(document)
+    if path is not None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        partial = path.with_suffix(f".{os.getpid()}.npz")
+        np.savez(partial, image=image, **{f"grad{i}": g for i, g in enumerate(grads)})
+        os.replace(partial, path)  # whole or not at all for a rerun reading it concurrently
+    return image, grads
+
+
 # Per pixel within F32_RTOL (measured 2.5e-7 to 1.4e-6); float32 gradients within 1e-3 of float64's.
 @pytest.mark.parametrize("kind", list(ORDINARY))
 def test_float32_matches_float64(kind):
     document = ORDINARY[kind]()
-    _, _, image64, grads64 = evaluate(document)
+    image64, grads64 = _float64_reference(kind, document)
     _, _, image32, grads32 = evaluate(document, jnp.float32)
     check_float32(document, image64, image32=image32)
     for g32, g64 in zip(grads32, grads64):
