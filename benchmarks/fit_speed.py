@@ -7,16 +7,21 @@ per channel, from β = 1.6·10⁻⁵ m⁻¹ and g = 0.75, Levenberg–Marquardt 
 - `project_single`, `project_multiple`: `fitting.fit(scene, target, ("beta", "g"), exposure="rgb")` with the
   scene's `render.scattering` single or multiple (64 samples, the project's defaults otherwise);
 - `straightforward`: what a user writes with the tutorial marcher (`benchmarks/baselines/tutorial_marcher.py`,
-  64 uniform midpoint steps, 16 light steps, single scattering): the scene's Mie β and g set with
-  `eqx.tree_at`, the exposure as three more parameters, `optimistix.least_squares` with
-  `optimistix.LevenbergMarquardt`, the whole solve under one `jax.jit`.
+  `--straightforward-steps` uniform midpoint steps, 16 light steps, single scattering): the scene's Mie β and
+  g set with `eqx.tree_at`, the exposure as three more parameters, `optimistix.least_squares` with
+  `optimistix.LevenbergMarquardt`, the whole solve under one `jax.jit`. Its steps are the fewest of 64, 128,
+  256, ... whose fitted β and g are within 1% of the project's single-scattering fit (the issue's "same fitted
+  values"): with fewer its fit is faster and wrong.
 
 Each fit runs in a fresh process (`--one NAME`), timed from before its first import to the answer (the
-process's own clock), `--repeats` times, interleaved; the median is reported with the fitted values. A
-second `scatter-fit` of the same shape compiling nothing is `tests/test_fitting.py`'s
+process's own clock), `--repeats` times, interleaved; the median is reported with the fitted values. Each is
+timed twice over: *cold*, JAX's persistent compilation cache in a new empty folder (the first fit of a scene
+shape: everything compiles), and *warm*, the cache a first untimed run of the same fit filled (what a second
+`scatter-fit` of the same shape gets: the CLI keeps the cache on; the straightforward code gets it too where
+its user turns the cache on). That a second `scatter-fit` compiles nothing is `tests/test_fitting.py`'s
 `test_second_cli_fit_compiles_nothing`.
 
-    python benchmarks/fit_speed.py [--repeats 3] [--size 32]
+    python benchmarks/fit_speed.py [--repeats 3] [--size 32] [--straightforward-steps 64]
 
 Writes benchmarks/results/fit_speed.json.
 """
@@ -32,6 +37,7 @@ import os  # noqa: E402
 import statistics  # noqa: E402
 import subprocess  # noqa: E402
 import sys  # noqa: E402
+import tempfile  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -49,8 +55,13 @@ def document(size, scattering):
             "render": {"samples": 64, "scattering": scattering}}
 
 
-def one(name, size):
+def one(name, size, steps, cache):
+    import jax
     import numpy as np
+
+    if cache:  # as scatter_jax.cli.enable_compilation_cache, in the folder given
+        jax.config.update("jax_compilation_cache_dir", cache)
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
 
     import scatter_jax as sj
     from fitting.targets import hosek_wilkie_target
@@ -63,13 +74,13 @@ def one(name, size):
 
         result = fitting.fit(scene, target, ("beta", "g"), exposure="rgb", init={"beta": BETA0, "g": G0},
                              max_steps=MAX_STEPS, rtol=TOLERANCE)  # atol: 1e-6, its default
-        beta, g, steps = float(np.mean(result.params["beta"])), float(result.params["g"]), int(result.steps)
+        beta, g, fit_steps = float(np.mean(result.params["beta"])), float(result.params["g"]), int(result.steps)
     else:
-        beta, g, steps = straightforward(scene, target)
-    return {"name": name, "beta": beta, "g": g, "steps": steps, "seconds": time.perf_counter() - BEGAN}
+        beta, g, fit_steps = straightforward(scene, target, steps)
+    return {"name": name, "beta": beta, "g": g, "steps": fit_steps, "seconds": time.perf_counter() - BEGAN}
 
 
-def straightforward(scene, target):
+def straightforward(scene, target, march_steps):
     """The fit as a user writes it with the tutorial marcher, optimistix and equinox."""
     import equinox as eqx
     import jax
@@ -89,7 +100,7 @@ def straightforward(scene, target):
         log_beta, g, log_exposure = x[0], x[1], x[2:]
         scene_x = eqx.tree_at(lambda s: (s.media[0].mie_beta, s.media[0].mie_phase.g), scene,
                               (jnp.exp(log_beta) * jnp.ones(3, jnp.float32), g))
-        image = render_tutorial(scene_x, 64, light_steps=16) * jnp.exp(log_exposure)
+        image = render_tutorial(scene_x, march_steps, light_steps=16) * jnp.exp(log_exposure)
         return (mask * (image - target) / scale).ravel()
 
     solver = optx.LevenbergMarquardt(rtol=TOLERANCE, atol=TOLERANCE)
@@ -105,40 +116,56 @@ def straightforward(scene, target):
     return float(math.exp(x[0])), float(x[1]), int(steps)
 
 
+def _run(name, size, steps, cache, env):
+    command = [sys.executable, __file__, "--one", name, "--size", str(size), "--straightforward-steps",
+               str(steps), "--cache", cache]
+    out = subprocess.run(command, env=env, capture_output=True, text=True, check=True)
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--one", choices=NAMES, help="run one fit in this process and print its JSON")
+    parser.add_argument("--cache", default="", help="with --one: JAX's persistent compilation cache folder")
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--size", type=int, default=32)
+    parser.add_argument("--straightforward-steps", type=int, default=64)
     parser.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "fit_speed.json"))
     args = parser.parse_args()
     if args.one:
-        print(json.dumps(one(args.one, args.size)))
+        print(json.dumps(one(args.one, args.size, args.straightforward_steps, args.cache)))
         return
-    runs = {name: [] for name in NAMES}
     env = dict(os.environ, PYTHONPATH=f"{ROOT}{os.pathsep}{os.environ.get('PYTHONPATH', '')}")
-    for repeat in range(args.repeats):
-        for name in NAMES:
-            out = subprocess.run([sys.executable, __file__, "--one", name, "--size", str(args.size)], env=env,
-                                 capture_output=True, text=True, check=True)
-            runs[name].append(json.loads(out.stdout.strip().splitlines()[-1]))
-            print(runs[name][-1], flush=True)
-    summary = {name: {"median_s": statistics.median(r["seconds"] for r in rows), "seconds": [r["seconds"] for r in rows],
-                      "beta": rows[-1]["beta"], "g": rows[-1]["g"], "steps": rows[-1]["steps"]}
-               for name, rows in runs.items()}
-    base = summary["straightforward"]
-    for name in NAMES:
-        summary[name]["time_over_straightforward"] = summary[name]["median_s"] / base["median_s"]
-        summary[name]["beta_over_straightforward"] = summary[name]["beta"] / base["beta"]
-        summary[name]["g_minus_straightforward"] = summary[name]["g"] - base["g"]
+    env.pop("JAX_COMPILATION_CACHE_DIR", None)
+    runs = {(name, mode): [] for name in NAMES for mode in ("cold", "warm")}
+    with tempfile.TemporaryDirectory(prefix="fit_speed_") as scratch:
+        warm = {name: str(Path(scratch) / f"warm_{name}") for name in NAMES}
+        for name in NAMES:  # fill each warm cache (untimed)
+            _run(name, args.size, args.straightforward_steps, warm[name], env)
+        for repeat in range(args.repeats):
+            for name in NAMES:
+                for mode in ("cold", "warm"):
+                    cache = warm[name] if mode == "warm" else str(Path(scratch) / f"cold_{name}_{repeat}")
+                    runs[name, mode].append(_run(name, args.size, args.straightforward_steps, cache, env))
+                    print(mode, runs[name, mode][-1], flush=True)
+    summary = {}
+    for (name, mode), rows in runs.items():
+        summary[f"{name}_{mode}"] = {"median_s": statistics.median(r["seconds"] for r in rows),
+                                     "seconds": [r["seconds"] for r in rows], "beta": rows[-1]["beta"],
+                                     "g": rows[-1]["g"], "steps": rows[-1]["steps"]}
+    for key, s in summary.items():
+        base = summary["straightforward_" + key.rsplit("_", 1)[1]]
+        s["time_over_straightforward"] = s["median_s"] / base["median_s"]
+        s["beta_over_straightforward"] = s["beta"] / base["beta"]
+        s["g_minus_straightforward"] = s["g"] - base["g"]
     from render_times import machine_description  # benchmarks/ is the script's folder
 
     result = {"size": args.size, "repeats": args.repeats, "turbidity": TURBIDITY, "elevation_deg": ELEVATION_DEG,
-              "tolerance": TOLERANCE, "machine": machine_description(), "fits": summary}
+              "tolerance": TOLERANCE, "straightforward_steps": args.straightforward_steps,
+              "machine": machine_description(), "fits": summary}
     Path(args.out).write_text(json.dumps(result, indent=1))
-    for name in NAMES:
-        s = summary[name]
-        print(f"{name:18s} median {s['median_s']:6.1f} s  ({s['time_over_straightforward']:.2f}× straightforward)  "
+    for key, s in summary.items():
+        print(f"{key:24s} median {s['median_s']:6.1f} s  ({s['time_over_straightforward']:.2f}× straightforward)  "
               f"β {s['beta']:.4g}  g {s['g']:.4f}  {s['steps']} steps")
 
 

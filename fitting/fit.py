@@ -177,7 +177,7 @@ def fit_views(views: list[View], free=("beta", "g"), *, init: dict | None = None
     with precision:
         outcome = solve(solver, residual_fn, u0, args, max_steps=max_steps, on_step=on_step, rtol=rtol)
     u = outcome.y
-    residual, jac_u = _residuals_and_jacobian(residual_fn, u, args)
+    residual, jac_u, final_images = _residuals_jacobian_images(residual_fn, u, args)
     loss = float(0.5 * jnp.sum(residual ** 2))
     if not np.isfinite(loss):
         outcome.converged = False
@@ -207,10 +207,7 @@ def fit_views(views: list[View], free=("beta", "g"), *, init: dict | None = None
         else:
             reported[p.name] = float(v)
     rmses = []
-    for (scene, target, weights, _), ps, colour in zip(prepared, per_view, colours):
-        image = sj.render(P.set_values(scene, ps, [jnp.asarray(v) for v in values], colour))
-        if n_exposure:
-            image = image * jnp.asarray(exposure_values, image.dtype)
+    for (_, target, weights, _), image in zip(prepared, final_images):
         mask = np.asarray(weights) > 0
         rmses.append(float(np.sqrt(np.mean((np.asarray(image)[mask] - np.asarray(target)[mask]) ** 2))
                            / np.sqrt(np.mean(np.asarray(target)[mask] ** 2))))
@@ -267,22 +264,30 @@ class _Residuals(eqx.Module):
     """The residual vector of every view at the solver's unbounded coordinates u (parameters, then the
     exposure's logs): `residuals.residuals` of each view's render, concatenated. A module, compared by its
     static fields (the parameters, the exposure's size, the space), so that every fit of the same structure
-    reuses the compiled steps, Jacobian and loss (`solvers`, `_loss`, `_residuals_and_jacobian`)."""
+    reuses the compiled steps, Jacobian and loss (`solvers`, `_loss`, `_residuals_jacobian_images`)."""
 
     per_view: tuple
     n_params: int
     n_exposure: int
     space: str
 
-    def __call__(self, u, args):
-        pieces = []
-        for (scene, target, weights, scale), ps, colour in zip(args[0], self.per_view, args[1]):
+    def images(self, u, args):
+        """Each view's render at u, exposure applied."""
+        out = []
+        for (scene, _, _, _), ps, colour in zip(args[0], self.per_view, args[1]):
             values = [p.from_unbounded(u[i]) for i, p in enumerate(ps)]
             image = sj.render(P.set_values(scene, ps, values, colour))
-            if self.n_exposure:
-                image = image * jnp.exp(u[self.n_params:])
-            pieces.append(residuals(image, target, weights, scale, self.space))
-        return jnp.concatenate(pieces)
+            out.append(image * jnp.exp(u[self.n_params:]) if self.n_exposure else image)
+        return out
+
+    def residuals_and_images(self, u, args):
+        images = self.images(u, args)
+        pieces = [residuals(image, target, weights, scale, self.space)
+                  for image, (_, target, weights, scale) in zip(images, args[0])]
+        return jnp.concatenate(pieces), images
+
+    def __call__(self, u, args):
+        return self.residuals_and_images(u, args)[0]
 
 
 @eqx.filter_jit
@@ -292,9 +297,15 @@ def _loss(residual_fn, u, args):
 
 
 @eqx.filter_jit
-def _residuals_and_jacobian(residual_fn, u, args):
-    """r(u) and its forward-mode Jacobian dr/du at the solution, in one compiled call."""
-    return residual_fn(u, args), jax.jacfwd(residual_fn)(u, args)
+def _residuals_jacobian_images(residual_fn, u, args):
+    """r(u), its forward-mode Jacobian dr/du and each view's image at the solution, in one compiled call (the
+    images for the reported RMSE: a separate render would compile the scene once more)."""
+    def residuals_with_aux(v):
+        r, images = residual_fn.residuals_and_images(v, args)
+        return r, (r, images)
+
+    jacobian, (r, images) = jax.jacfwd(residuals_with_aux, has_aux=True)(u)
+    return r, jacobian, images
 
 
 def _warn_differing_views(views, per_view, colours, init):

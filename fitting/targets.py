@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import math
 
+import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 
@@ -33,6 +34,15 @@ def parse_hosek_spec(spec: str) -> dict:
     return values
 
 
+@eqx.filter_jit
+def _model_radiance(camera, supersample, sun, turbidity, albedo):
+    """The camera's sub-rays and the model's RGB radiance along them, in one compiled call (eagerly, each of
+    their few dozen operations compiled on its own: 3 s of a fit's start)."""
+    directions, _, _, valid = camera.rays(supersample)
+    radiance = hosek_wilkie.radiance(directions.astype(jnp.float32), sun, turbidity, albedo)
+    return radiance * hosek_wilkie.MITSUBA_RGB_SCALE, directions[..., 2], valid
+
+
 def hosek_wilkie_target(spec: str, scene, supersample: int = 2) -> np.ndarray:
     """(H, W, 3) Hošek–Wilkie radiance seen by the scene's camera; NaN where any sub-ray is below the
     horizon."""
@@ -44,11 +54,11 @@ def hosek_wilkie_target(spec: str, scene, supersample: int = 2) -> np.ndarray:
     if math.asin(max(-1.0, min(1.0, sun[2]))) < 0:
         raise SceneError(f"{spec}: the sun (lights[{index}].to_light) is below the horizon; the model needs it "
                          "above")
-    directions, _, _, valid = scene.camera.rays(supersample)
-    radiance = hosek_wilkie.radiance(jnp.asarray(directions, jnp.float32), jnp.asarray(sun, jnp.float32),
-                                     values["turbidity"], values["albedo"]) * hosek_wilkie.MITSUBA_RGB_SCALE
+    radiance, up, valid = _model_radiance(scene.camera, supersample, jnp.asarray(sun, jnp.float32),
+                                          jnp.asarray(values["turbidity"], jnp.float32),
+                                          jnp.asarray(values["albedo"], jnp.float32))
     radiance = np.asarray(radiance, float)
-    above = (np.asarray(directions)[..., 2] > 0) & np.asarray(valid)
+    above = (np.asarray(up) > 0) & np.asarray(valid)
     image = radiance.mean(axis=2)
     keep = above.all(axis=2)
     return np.where(keep[..., None], image, np.nan)
