@@ -9,9 +9,10 @@ per channel, from β = 1.6·10⁻⁵ m⁻¹ and g = 0.75, Levenberg–Marquardt 
 - `straightforward`: what a user writes with the tutorial marcher (`benchmarks/baselines/tutorial_marcher.py`,
   `--straightforward-steps` uniform midpoint steps, 16 light steps, single scattering): the scene's Mie β and
   g set with `eqx.tree_at`, the exposure as three more parameters, `optimistix.least_squares` with
-  `optimistix.LevenbergMarquardt`, the whole solve under one `jax.jit`. Its steps are the fewest of 64, 128,
-  256, ... whose fitted β and g are within 1% of the project's single-scattering fit (the issue's "same fitted
-  values"): with fewer its fit is faster and wrong.
+  `optimistix.LevenbergMarquardt`, the whole solve under one `jax.jit`. Its steps: 128, the fewest of 64, 128,
+  256 whose fitted β and g are within 1% of the project's single-scattering fit (the issue's "same fitted
+  values"; one run each on the 2-core AMD EPYC: β 2.9% above the project's at 64, 0.6% below at 128, 1.5%
+  below at 256 — the project's 64 samples are themselves ~2% from the converged β).
 
 Each fit runs in a fresh process (`--one NAME`), timed from before its first import to the answer (the
 process's own clock), `--repeats` times, interleaved; the median is reported with the fitted values. Each is
@@ -21,7 +22,7 @@ shape: everything compiles), and *warm*, the cache a first untimed run of the sa
 its user turns the cache on). That a second `scatter-fit` compiles nothing is `tests/test_fitting.py`'s
 `test_second_cli_fit_compiles_nothing`.
 
-    python benchmarks/fit_speed.py [--repeats 3] [--size 32] [--straightforward-steps 64]
+    python benchmarks/fit_speed.py [--repeats 3] [--size 32] [--straightforward-steps 128]
 
 Writes benchmarks/results/fit_speed.json.
 """
@@ -129,7 +130,7 @@ def main():
     parser.add_argument("--cache", default="", help="with --one: JAX's persistent compilation cache folder")
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--size", type=int, default=32)
-    parser.add_argument("--straightforward-steps", type=int, default=64)
+    parser.add_argument("--straightforward-steps", type=int, default=128)
     parser.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "fit_speed.json"))
     args = parser.parse_args()
     if args.one:
