@@ -72,6 +72,7 @@ def load_scene():
     return _load
 
 
+@pytest.hookimpl(trylast=True)  # after -k and -m have chosen: the native run must be among what runs
 def pytest_collection_modifyitems(config, items):
     """Where test_float32_isa.py's native run is collected, the float32 selection runs there (at the default
     optimisation level, as users compile) and not again here at level 0."""
