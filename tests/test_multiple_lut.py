@@ -68,7 +68,7 @@ def reference_entry(h, mu_s, albedo, n_nu=96, n_phi=720):
     by float64 quadrature: Gauss–Legendre in ν on each hemisphere, the midpoint rule in azimuth, composite
     Gauss–Legendre along each ray (t on geometric panels), closed-form transmittances; Mie by Cornette–Shanks,
     Rayleigh's phase, the lit Lambertian ground. The same model as the table (first scattering with the media's
-    phases, the series 1/(1 − f_ms) on Ψ and J), none of its code."""
+    phases, the series 1/(1 − f_ms) on Ψ and J, f_ms with the ground's return a·T), none of its code."""
     x, w = np.polynomial.legendre.leggauss(n_nu)
     nus = np.concatenate([0.5 * (x - 1.0), 0.5 * (x + 1.0)])
     nu_weights = np.concatenate([0.5 * w, 0.5 * w])
@@ -91,8 +91,9 @@ def reference_entry(h, mu_s, albedo, n_nu=96, n_phi=720):
         fraction += weight / 2 * (tw @ (view * sigma_s))
         ground = np.zeros(3)
         if nu < 0:
-            ground = np.exp(-_optical_depth(h, nu, t_end)) * albedo / math.pi * mu_s * _sun_transmittance(
-                np.asarray(0.0), mu_s)
+            to_ground = np.exp(-_optical_depth(h, nu, t_end))
+            ground = to_ground * albedo / math.pi * mu_s * _sun_transmittance(np.asarray(0.0), mu_s)
+            fraction += weight / 2 * to_ground * albedo  # the ground's return of isotropic unit radiance
         sin_nu = math.sqrt(max(1 - nu * nu, 0.0))
         cos_theta = sin_nu * np.cos(phis) * sin_s + nu * mu_s  # ω·l
         radiance = (RAYLEIGH_BETA * a_r) * phase_np({"kind": "rayleigh"}, cos_theta)[:, None] + \

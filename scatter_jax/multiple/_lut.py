@@ -11,13 +11,14 @@ f_{ms} = \frac{1}{4\pi}\int_{4\pi} L_f(\mathbf x, \boldsymbol\omega)\,d\omega$$
 $L' = \int T(\mathbf x, \mathbf y)\,\sigma_s(\mathbf y)\,p_u\,E\,T_{sun}(\mathbf y)\,dt + T(\mathbf x, \mathbf p)
 \frac{a}{\pi}E\,(\mathbf n\cdot\mathbf l)^+ T_{sun}(\mathbf p)$ (the light scattered once, with the isotropic
 phase $p_u = 1/4\pi$, plus the lit ground of albedo a where the ray hits it) and
-$L_f = \int T\,\sigma_s\,dt$ (the fraction of an isotropic, unit radiance that one more scattering returns).
+$L_f = \int T\,\sigma_s\,dt + T(\mathbf x, \mathbf p)\,a$ (the fraction of an isotropic, unit radiance that
+one more scattering returns; the ground term is ours, see below).
 The geometric series $1/(1 - f_{ms})$ sums the orders beyond the second, assuming each returns the same
 fraction as the second. The view march's source gains $\sigma_s(\mathbf x)\,E\,\Psi_{ms}$ (isotropic: its
 phase is not applied at $\mathbf x$), Hillaire's Eq. 10–11.
 
-Two changes to Hillaire's recipe, both measured against the path tracer (docs/multiple_scattering.md) and
-neither adding a dimension to the table:
+Three changes to Hillaire's recipe, measured against the path tracer and DISORT (docs/multiple_scattering.md,
+docs/multiple_validation.md), none adding a dimension to the table:
 
 - the light's first scattering toward $\mathbf x$ uses the media's own phase functions,
   $\sum_c\beta_c\rho_c\,p_c(\boldsymbol\omega\cdot\mathbf l)$, instead of $p_u$ (a low sun's sky is lit mostly
@@ -28,7 +29,12 @@ neither adding a dimension to the table:
   $L \approx \Psi_{ms} + 3\mathbf J\cdot\boldsymbol\omega$ and each component scatters it toward the camera with
   its phase to first order, $\beta_c\rho_c\,(\Psi_{ms} + 3 g_{1,c}\,\mathbf d\cdot\mathbf J)^+$ with $g_{1,c}$ the
   phase's mean cosine (0 for isotropic and Rayleigh phases, whose source is Hillaire's). A forward-scattering
-  fog seen from the sun's side is otherwise twice too bright.
+  fog seen from the sun's side is otherwise twice too bright;
+- $L_f$ counts the ground: a unit isotropic radiance gives it the irradiance π, which it returns as radiance
+  a, so a direction that ends on the ground adds $T(\mathbf x, \mathbf p)\,a$ and the series sums the
+  ground's inter-reflection with the air (Hillaire's $f_{ms}$ has the air alone: a plane-parallel sky over a
+  ground of albedo 0.3 was 10.0% from DISORT, its blue 12% dark; with it 6.9%, 6% dark;
+  `GROUND_IN_SERIES = False` restores his).
 
 The sphere integrals use `render.multiple.directions` directions of a Fibonacci sphere (equal-area, each
 weighted 1/N; Hillaire uses 64, as an 8×8 grid). Each direction is marched like a view ray
@@ -90,6 +96,9 @@ FIRST_SCATTERING = "media"
 # it) or left at the second order's (those orders isotropic). Against the path tracer, for HG g = 0.8 fog
 # seen from the sun's side, the first is 27% too dark, the second 54% too bright; skies barely notice.
 MOMENT_SERIES = True
+# Whether f_ms counts the ground's return a·T of an isotropic unit radiance (the module's docstring; Hillaire's
+# has the air alone).
+GROUND_IN_SERIES = True
 
 
 def fibonacci_sphere(n: int) -> np.ndarray:
@@ -178,6 +187,11 @@ def _march_direction(media, shadowing, lights, position, direction, steps, t_lim
                 irradiance = irradiance + arriving_irradiance * cosine * t_light
             radiance = radiance + jnp.where(hits_ground, transmittance_end * medium.ground_albedo / math.pi
                                             * irradiance, 0.0)
+            if GROUND_IN_SERIES:
+                # A unit isotropic radiance over the sky gives the ground an irradiance π, which it sends back
+                # up as radiance a: the ground returns the fraction a of it along this direction, as the
+                # medium returns ∫T σ_s (its inter-reflection with the air, summed by the same series).
+                fraction = fraction + jnp.where(hits_ground, transmittance_end * medium.ground_albedo, 0.0)
     if background is not None:
         radiance = radiance + background(transmittance_end)
     return radiance, fraction
