@@ -44,15 +44,14 @@ START_FACTOR, START_G, RANGE_FACTOR, MAX_STEPS = 0.3, 0.1, 10.0, 50  # as benchm
 
 # case: (β bound (relative), g bound (absolute), what the study measured)
 CASES = {
-    # Mitsuba box fog: measured β −0.10%, g −0.0104 (22 LM steps): inside the bounds, asserted at them.
+    # Mitsuba box fog: measured β +0.7%, g −0.006 (17 LM steps): inside the bounds, asserted at them.
     "fog_hg": (0.03, 0.02),
-    # DISORT sky, the sun at 30° over a ground of albedo 0.3: measured β +16.3%, g −0.042 (10 steps). This
-    # MISSES the bounds (3%, 0.02); asserted slightly above what was measured, so that a change that
-    # makes the recovery worse fails. The cause is the multiple-scattering method's own error on this sky:
-    # at the true β, g its render is 10.0% (relative RMSE) from DISORT, each channel's mean 5.8–12.2% low
-    # (benchmarks/results/multiple_validation.md, fixed_sky_ground03), and Mie β, g are the only free
-    # numbers to absorb it (the fit ends at 8.4%). Tighten to (0.03, 0.02) once the method holds here.
-    "sky_sun30_ground03": (0.18, 0.05),
+    # DISORT sky, the sun at 30° over a ground of albedo 0.3: measured β +3.4%, g −0.006 (14 steps) since f_ms
+    # counts the ground (β +16.3%, g −0.042 before). β still MISSES the 3%; asserted just above what
+    # was measured, so that a change that makes the recovery worse fails. At the true β, g the render is 6.9%
+    # (relative RMSE) from DISORT, its channel means 2.5–6.2% low (benchmarks/multiple_validation.py), and
+    # Mie β, g are the only free numbers to absorb it. Tighten to (0.03, 0.02) once the method holds here.
+    "sky_sun30_ground03": (0.04, 0.02),
 }
 
 
