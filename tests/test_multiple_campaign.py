@@ -26,16 +26,18 @@ MARGIN = 1.3
 
 # case: measured relative RMSE of the default method against the cached reference (reference noise).
 MEASURED = {
-    # camera outside, the sun behind the box (9° from the view), HG g 0.8, τ 3, albedo 1: measured 0.7232
-    # (reference noise 0.0090; single scattering 0.539): the user's failing case (1), still failing
-    "fixed_toward_sun_hg08": 0.7232,
-    # a spot light inside a 20 m box, Cornette–Shanks 0.5, τ 1: measured 0.1539 (noise 0.0446)
-    "fixed_spot_small_box_cs05": 0.1539,
-    # a point light inside a 20 m box, HG 0.3, τ 1: measured 0.0158 (noise 0.0108)
-    "fixed_point_small_box_hg03": 0.0158,
-    # plane-parallel sky, HG 0.7 Mie τ 0.05, ground albedo 0.3, DISORT: measured 0.0996 (DISORT 32 vs 48
-    # streams 0.0009)
-    "fixed_sky_ground03": 0.0996,
+    # camera outside, the sun behind the box (9° from the view), HG g 0.8, τ 3, albedo 1: measured 0.1560
+    # (reference noise 0.0090; single scattering 0.539; 0.7232 before the forward-peak lobe): the user's
+    # failing case (1), still above the 6%
+    "fixed_toward_sun_hg08": 0.1560,
+    # a spot light inside a 20 m box, Cornette–Shanks 0.5, τ 1: measured 0.0768 (noise 0.0446; 0.1539 before
+    # the forward-peak lobe)
+    "fixed_spot_small_box_cs05": 0.0768,
+    # a point light inside a 20 m box, HG 0.3, τ 1: measured 0.0180 (noise 0.0108)
+    "fixed_point_small_box_hg03": 0.0180,
+    # plane-parallel sky, HG 0.7 Mie τ 0.05, ground albedo 0.3, DISORT: measured 0.0694 (DISORT 32 vs 48
+    # streams 0.0009; 0.0996 before f_ms counted the ground)
+    "fixed_sky_ground03": 0.0694,
 }
 
 
