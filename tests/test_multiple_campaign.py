@@ -35,9 +35,9 @@ MEASURED = {
     "fixed_spot_small_box_cs05": 0.0768,
     # a point light inside a 20 m box, HG 0.3, τ 1: measured 0.0180 (noise 0.0108)
     "fixed_point_small_box_hg03": 0.0180,
-    # plane-parallel sky, HG 0.7 Mie τ 0.05, ground albedo 0.3, DISORT: measured 0.0694 (DISORT 32 vs 48
-    # streams 0.0009; 0.0996 before f_ms counted the ground)
-    "fixed_sky_ground03": 0.0694,
+    # plane-parallel sky, HG 0.7 Mie τ 0.05, ground albedo 0.3, DISORT: measured 0.0264 (DISORT 32 vs 48
+    # streams 0.0009; 0.0996 before f_ms counted the ground, 0.0694 before the sky lit the ground)
+    "fixed_sky_ground03": 0.0264,
 }
 
 

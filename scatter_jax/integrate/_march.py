@@ -148,7 +148,7 @@ def march_ray(media, lights, origin, direction, t_near, t_far, jitter, samples, 
         radiance, transmittance = box_single_scattering(media[0], lights, origin, direction, t_near, t_end)
         return _with_background(media, lights, origin, direction, t_far, t_ground, t_surface, geometry,
                                 shadow_maps, sky, radiance, transmittance,
-                                None if not geometry else (surface_normal, surface_albedo))
+                                None if not geometry else (surface_normal, surface_albedo), multiple)
     extra = () if multiple is None else multiple.view_intervals(origin, direction)
     boundaries = segment_boundaries(media, lights, origin, direction, t_near, t_end, samples, clip_to_media,
                                      extra)
@@ -205,13 +205,15 @@ def march_ray(media, lights, origin, direction, t_near, t_far, jitter, samples, 
     init = (jnp.ones((channels,), dtype), jnp.zeros((channels,), dtype))
     (transmittance, radiance), _ = jax.lax.scan(step, init, segments)
     return _with_background(media, lights, origin, direction, t_far, t_ground, t_surface, geometry, shadow_maps,
-                            sky, radiance, transmittance, None if not geometry else (surface_normal, surface_albedo))
+                            sky, radiance, transmittance, None if not geometry else (surface_normal, surface_albedo),
+                            multiple)
 
 
 def _with_background(media, lights, origin, direction, t_far, t_ground, t_surface, geometry, shadow_maps, sky,
-                     radiance, transmittance, surface):
+                     radiance, transmittance, surface, multiple=None):
     """`march_ray`'s result from the in-scattered radiance and the view transmittance: the ground, surfaces
-    (`surface`: their normal and albedo at the hit), the sky and the sun's disk behind them, and the depth."""
+    (`surface`: their normal and albedo at the hit), the sky and the sun's disk behind them, and the depth.
+    With `multiple`, the ground is lit by the sky as well (`MultipleSource.ground_irradiance`)."""
     dtype = origin.dtype
     channels = radiance.shape[-1]
     hits_surface = jnp.isfinite(t_surface) & (t_surface <= t_far) & (t_surface < t_ground)
@@ -234,6 +236,8 @@ def _with_background(media, lights, origin, direction, t_far, t_ground, t_surfac
             # Lit like the surfaces (and shadowed by the boxes and heightfields, where there are any).
             lit = lambertian_radiance(point, normal, medium.ground_albedo, lights, shadow_maps,
                                       transmittance_to_light)
+            if multiple is not None:
+                lit = lit + medium.ground_albedo / jnp.pi * multiple.ground_irradiance(point, normal)
             background = background + jnp.where(hits_ground, lit, 0.0)
     escapes = ~jnp.isfinite(t_ground) & ~jnp.isfinite(t_far) & ~hits_surface
     for light in lights:

@@ -99,6 +99,9 @@ MOMENT_SERIES = True
 # Whether f_ms counts the ground's return a·T of an isotropic unit radiance (the module's docstring; Hillaire's
 # has the air alone).
 GROUND_IN_SERIES = True
+# Whether the ground is lit by the sky's radiance of orders ≥ 1 (`AltitudeSource.ground_irradiance`) as well
+# as by the lights.
+GROUND_SKYLIGHT = True
 
 
 def fibonacci_sphere(n: int) -> np.ndarray:
@@ -421,6 +424,13 @@ class SkyAverage(eqx.Module):
         psi, first = self.moments(position)
         return jnp.maximum(psi + 3.0 * jnp.sum(direction[:, None] * first, axis=0), 0.0)
 
+    def irradiance(self, position, normal):
+        r"""The sky's irradiance (c,) on a surface of unit `normal`: that radiance over the hemisphere the
+        normal faces, $\int_{oldsymbol\omega\cdot\mathbf n > 0}(\Psi + 3\mathbf J\cdotoldsymbol\omega)
+        (oldsymbol\omega\cdot\mathbf n)\,d\omega = \pi\Psi + 2\pi\,\mathbf n\cdot\mathbf J$ (clamped at 0)."""
+        psi, first = self.moments(position)
+        return jnp.maximum(jnp.pi * psi + 2.0 * jnp.pi * jnp.sum(normal[:, None] * first, axis=0), 0.0)
+
 
 class AltitudeSource(MultipleSource):
     """Σ_c β_c ρ_c(x) Σ_l E_l (Ψ_ms + 3 g₁ d·J) for the layered media (`media_indices` in the scene's order)."""
@@ -434,6 +444,14 @@ class AltitudeSource(MultipleSource):
         psi, first = self.sky.moments(position)
         return in_scattered(self.betas, self.cosines, [densities[i] for i in self.media_indices], psi, first,
                             direction)
+
+    def ground_irradiance(self, position, normal):
+        # The ground under the layered media is lit by their sky as well as by the lights (Bruneton's and
+        # Hillaire's ground irradiance; DISORT's lit ground): without it a ground seen below the horizon was
+        # 13–35% dark against DISORT, the bluer the darker.
+        if not GROUND_SKYLIGHT:
+            return 0.0
+        return self.sky.irradiance(position, normal)
 
 
 def component_betas(medium):

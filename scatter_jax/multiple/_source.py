@@ -74,6 +74,12 @@ class MultipleSource(eqx.Module):
         medium's interval is its own); a region of an unbounded fog returns its box's."""
         return ()
 
+    def ground_irradiance(self, position, normal):
+        """Irradiance (c,) that the light of orders ≥ 1 (the sky's, not the lights' own) gives the ground at
+        `position`, of unit `normal`, in the lights' irradiance units; 0.0 where a method lights no ground
+        (the default)."""
+        return 0.0
+
     def frame_correction(self, media, origin, directions, t_start, t_end, chunk):
         """Radiance (rays, c) a method adds to a frame's view rays (directions (rays, 3), all from `origin`,
         marched over [t_start, t_end]) after their march, or 0.0 where it adds none (the default): a per-ray
@@ -101,6 +107,12 @@ class SumOfSources(MultipleSource):
 
     def view_intervals(self, origin, direction):
         return tuple(interval for part in self.parts for interval in part.view_intervals(origin, direction))
+
+    def ground_irradiance(self, position, normal):
+        total = 0.0
+        for part in self.parts:
+            total = total + part.ground_irradiance(position, normal)
+        return total
 
     def frame_correction(self, media, origin, directions, t_start, t_end, chunk):
         total = 0.0
