@@ -36,6 +36,12 @@ docs/multiple_validation.md), none adding a dimension to the table:
   ground of albedo 0.3 was 10.0% from DISORT, its blue 12% dark; with it 6.9%, 6% dark;
   `GROUND_IN_SERIES = False` restores his).
 
+The ground under the layered media is lit by the table's sky as well as by the lights: its irradiance from
+the radiance $\Psi + 3\mathbf J\cdot\boldsymbol\omega$ over the upper hemisphere is
+$\pi\Psi + 2\pi\,\mathbf n\cdot\mathbf J$ (`SkyAverage.irradiance`, `AltitudeSource.ground_irradiance`;
+the view march adds $a/\pi$ of it where a ray ends on the ground). Without it the ground seen below the
+horizon was 13–35% dark against DISORT, the bluer the darker (`GROUND_SKYLIGHT = False` leaves it out).
+
 The sphere integrals use `render.multiple.directions` directions of a Fibonacci sphere (equal-area, each
 weighted 1/N; Hillaire uses 64, as an 8×8 grid). Each direction is marched like a view ray
 (`march.segment_boundaries`: every medium's interval split into `MARCH_STEPS` segments, the source constant
