@@ -432,8 +432,8 @@ class SkyAverage(eqx.Module):
 
     def irradiance(self, position, normal):
         r"""The sky's irradiance (c,) on a surface of unit `normal`: that radiance over the hemisphere the
-        normal faces, $\int_{oldsymbol\omega\cdot\mathbf n > 0}(\Psi + 3\mathbf J\cdotoldsymbol\omega)
-        (oldsymbol\omega\cdot\mathbf n)\,d\omega = \pi\Psi + 2\pi\,\mathbf n\cdot\mathbf J$ (clamped at 0)."""
+        normal faces, $\int_{\boldsymbol\omega\cdot\mathbf n > 0}(\Psi + 3\mathbf J\cdot\boldsymbol\omega)
+        (\boldsymbol\omega\cdot\mathbf n)\,d\omega = \pi\Psi + 2\pi\,\mathbf n\cdot\mathbf J$ (clamped at 0)."""
         psi, first = self.moments(position)
         return jnp.maximum(jnp.pi * psi + 2.0 * jnp.pi * jnp.sum(normal[:, None] * first, axis=0), 0.0)
 
