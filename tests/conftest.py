@@ -80,7 +80,9 @@ def pytest_collection_modifyitems(config, items):
             item.path.name == "test_float32_isa.py" and "native" in item.name for item in items):
         return
     selection = set(FLOAT32_SELECTION)
-    dropped = [item for item in items if f"{item.path.name}::{item.originalname}" in selection]
+    kept, dropped = [], []
+    for item in items:
+        (dropped if f"{item.path.name}::{item.originalname}" in selection else kept).append(item)
     if dropped:
         config.hook.pytest_deselected(items=dropped)
-        items[:] = [item for item in items if item not in set(dropped)]
+        items[:] = kept
