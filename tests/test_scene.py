@@ -47,6 +47,17 @@ def test_defaults_are_filled_in():
     assert atmosphere["ozone"]["centre"] == 25e3 and atmosphere["planet_radius"] == 6360e3
 
 
+def test_render_overrides_accumulate():
+    """A second `with_render_options` keeps the first one's overrides (it used to rebuild the options from the
+    file's render section alone, so `samples=256` then `chunk_rays=1024` rendered 64 samples)."""
+    from scatter_jax.scene import with_render_options
+
+    scene = with_render_options(with_render_options(sj.load_scene(BOX), samples=8, closed_form=False),
+                                chunk_rays=512)
+    assert (scene.options.samples, scene.options.closed_form, scene.options.chunk_rays) == (8, False, 512)
+    assert scene.document["render"]["samples"] == 8
+
+
 def test_normalised_document_round_trips():
     scene = sj.load_scene(BOX)
     again = sj.load_scene(json.loads(json.dumps(scene.document)))

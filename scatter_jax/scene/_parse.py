@@ -542,4 +542,7 @@ def with_render_options(scene: Scene, **overrides) -> Scene:
                                                                scene.geometry))
         if scene.options.scattering != "multiple" or options.multiple.method != loaded.method:
             _warn_unserved_lights(scene.media, scene.lights, options.multiple)
-    return dataclasses.replace(scene, options=options)
+    # The document keeps the overrides, so that a second call adds to them instead of undoing the first.
+    rendered = None if scene.document is None else {
+        **scene.document, "render": {**scene.document.get("render", {}), **overrides}}
+    return dataclasses.replace(scene, options=options, document=rendered)
