@@ -17,9 +17,11 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from scatter_jax.geometry._surfaces import first_hit, lambertian_radiance
 from scatter_jax.integrate._closed_form import box_single_scattering, closed_form_applies
+from scatter_jax.integrate._lanes import over_lanes, split_lanes
 from scatter_jax.lights._lights import equiangular_fractions
 
 # Media unbounded along a ray (height fog, plane-parallel atmosphere at the horizon) end this far from the
@@ -136,23 +138,103 @@ def march_ray(media, lights, origin, direction, t_near, t_far, jitter, samples, 
     ray, the distance to the ground or a surface (inf where none is hit), and the background (ground,
     surfaces, sky, the sun's
     disk) times that transmittance; their sum is the ray's radiance. A blur treats the first part only.
+
+    `march_rays` computes the same for a batch of rays, faster on a CPU.
     """
+    plan = _ray_plan(media, lights, origin, direction, t_near, t_far, jitter, samples, clip_to_media, multiple,
+                     geometry)
+    if closed_form and closed_form_applies(media, lights, multiple, shadow_maps, clip_to_media):
+        radiance, transmittance = box_single_scattering(media[0], lights, origin, direction, t_near,
+                                                        plan["t_end"])
+    else:
+        step = _segment_step(media, lights, shadow_maps, origin, direction, jitter, plan["weights"])
+        segments = (plan["boundaries"][:-1], plan["boundaries"][1:])
+        if multiple is not None:
+            segments = segments + (plan["multiple_source"],)
+        init = (jnp.ones((plan["channels"],), origin.dtype), jnp.zeros((plan["channels"],), origin.dtype))
+        (transmittance, radiance), _ = jax.lax.scan(lambda carry, segment: (step(carry, segment), None), init,
+                                                    segments)
+    return _with_background(media, lights, origin, direction, t_far, plan["t_ground"], plan["t_surface"],
+                            geometry, shadow_maps, sky, radiance, transmittance, plan["surface"], multiple)
+
+
+# Segments a `march_rays` loop iteration marches (`fori_loop`'s unroll): fewer loop overheads, a longer body.
+MARCH_UNROLL = 4
+
+
+def march_rays(media, lights, origin, directions, t_near, t_far, jitter, samples, sky=None, clip_to_media=True,
+               multiple=None, geometry=(), shadow_maps=None, closed_form=False):
+    """`march_ray` for n rays at once: `directions` (n, 3), `t_near`, `t_far`, `jitter` (n,); returns its four
+    results with a leading axis of n.
+
+    Everything before and after the loop over segments is `march_ray`'s, vmapped; the loop runs the same
+    per-ray segment step with each ray's scalars as separate (n,) arrays (`_lanes.over_lanes`), which XLA's
+    CPU code vectorises across rays where a vmapped `lax.scan` gives it (n, 3) arrays it cannot. The result
+    is `march_ray`'s to rounding (the same operations per ray, fused differently).
+    """
+    def per_ray(direction, near, far, offset):
+        return march_ray(media, lights, origin, direction, near, far, offset, samples, sky, clip_to_media,
+                         multiple, geometry, shadow_maps, closed_form)
+
+    if closed_form and closed_form_applies(media, lights, multiple, shadow_maps, clip_to_media):
+        return jax.vmap(per_ray)(directions, t_near, t_far, jitter)  # no loop to run on lanes
+    n = directions.shape[0]
+    plan = jax.vmap(lambda d, a, b, j: _ray_plan(media, lights, origin, d, a, b, j, samples, clip_to_media,
+                                                 multiple, geometry))(directions, t_near, t_far, jitter)
+    channels = media[0].components()[0][0].shape[0]
+    per_ray_inputs = jax.tree_util.tree_map(lambda x: split_lanes(jnp.moveaxis(x, 0, -1)),
+                                            (directions, jitter, plan["weights"]))
+
+    def step(inputs, carry, segment):
+        direction, offset, weights = inputs
+        return _segment_step(media, lights, shadow_maps, origin, direction, offset, weights)(carry, segment)
+
+    step_on_lanes = over_lanes(step, n)
+    boundaries = plan["boundaries"].T  # (K + 1, n): segment i's ends are rows i and i + 1
+    source = None if multiple is None else jnp.moveaxis(plan["multiple_source"], 0, -1)  # (K, c, n)
+
+    def body(i, carry):
+        segment = (split_lanes(boundaries[i]), split_lanes(boundaries[i + 1]))
+        if source is not None:
+            segment = segment + (split_lanes(source[i]),)
+        lanes = tuple(_object_array(c) for c in carry)
+        transmittance, radiance = step_on_lanes(per_ray_inputs, lanes, segment)
+        return tuple(transmittance), tuple(radiance)
+
+    ones, zeros = jnp.ones((n,), origin.dtype), jnp.zeros((n,), origin.dtype)
+    init = ((ones,) * channels, (zeros,) * channels)
+    transmittance, radiance = jax.lax.fori_loop(0, boundaries.shape[0] - 1, body, init, unroll=MARCH_UNROLL)
+    transmittance, radiance = jnp.stack(transmittance, -1), jnp.stack(radiance, -1)
+    return jax.vmap(lambda d, far, t_ground, t_surface, surface, r, t: _with_background(
+        media, lights, origin, d, far, t_ground, t_surface, geometry, shadow_maps, sky, r, t, surface, multiple))(
+        directions, t_far, plan["t_ground"], plan["t_surface"], plan["surface"], radiance, transmittance)
+
+
+def _object_array(lanes):
+    cells = np.empty((len(lanes),), object)
+    for i, lane in enumerate(lanes):
+        cells[i] = lane
+    return cells
+
+
+def _ray_plan(media, lights, origin, direction, t_near, t_far, jitter, samples, clip_to_media, multiple,
+              geometry):
+    """What a ray's march needs before its loop: where it ends (`t_end`; the ground `t_ground`, a surface
+    `t_surface` and that surface's (normal, albedo) or None), the sorted segment `boundaries`, the
+    directional lights' β·phase `weights`, and under multiple scattering the orders ≥ 2 at every segment's
+    sample point (`multiple_source`, (K, c))."""
     t_ground = jnp.asarray(jnp.inf, origin.dtype)
     for medium in media:
         t_ground = jnp.minimum(t_ground, medium.ground_distance(origin, direction))
     t_surface = jnp.asarray(jnp.inf, origin.dtype)
+    surface = None
     if geometry:
         t_surface, surface_normal, surface_albedo = first_hit(geometry, origin, direction)
+        surface = (surface_normal, surface_albedo)
     t_end = jnp.minimum(jnp.minimum(jnp.minimum(t_far, t_ground), t_surface), t_near + MAX_RAY_LENGTH_M)
-    if closed_form and closed_form_applies(media, lights, multiple, shadow_maps, clip_to_media):
-        radiance, transmittance = box_single_scattering(media[0], lights, origin, direction, t_near, t_end)
-        return _with_background(media, lights, origin, direction, t_far, t_ground, t_surface, geometry,
-                                shadow_maps, sky, radiance, transmittance,
-                                None if not geometry else (surface_normal, surface_albedo), multiple)
     extra = () if multiple is None else multiple.view_intervals(origin, direction)
     boundaries = segment_boundaries(media, lights, origin, direction, t_near, t_end, samples, clip_to_media,
                                      extra)
-
     # The phase of each (light, medium component) is constant along the ray for directional lights.
     weights = []
     for light in lights:
@@ -162,20 +244,26 @@ def march_ray(media, lights, origin, direction, t_near, t_far, jitter, samples, 
         weights.append([tuple(None if phase is None else beta * phase.between(direction, light.to_light)
                               for beta, _, phase in m.components())
                         for m in media])
-
-    channels = media[0].components()[0][0].shape[0]
-    dtype = origin.dtype
-
-    maps = shadow_maps if shadow_maps is not None else (None,) * len(lights)
-    segments = (boundaries[:-1], boundaries[1:])
+    plan = {"t_ground": t_ground, "t_surface": t_surface, "surface": surface, "t_end": t_end,
+            "boundaries": boundaries, "weights": weights, "channels": media[0].components()[0][0].shape[0]}
     if multiple is not None:
-        # Orders ≥ 2 are looked up in their tables for every sample before the scan (vectorised) and enter
-        # it as a scanned input: a table lookup inside the loop body splits XLA's fused CPU loop (measured:
+        # Orders ≥ 2 are looked up in their tables for every sample before the loop (vectorised) and enter
+        # it as an input: a table lookup inside the loop body splits XLA's fused CPU loop (measured:
         # 3× the single-scattering march; this way +1×).
-        t_a, t_b = segments
+        t_a, t_b = boundaries[:-1], boundaries[1:]
         positions = origin + (t_a + jitter * (t_b - t_a))[:, None] * direction
         densities = jax.vmap(lambda x: tuple(medium.densities(x) for medium in media))(positions)
-        segments = segments + (multiple.ray_source(positions, direction, densities),)
+        plan["multiple_source"] = multiple.ray_source(positions, direction, densities)
+    return plan
+
+
+def _segment_step(media, lights, shadow_maps, origin, direction, jitter, weights):
+    """One segment of the march (Eq. 3–4): `step((transmittance, radiance), (t_a, t_b[, multiple source]))`
+    adds the segment's in-scattering, its source taken at `t_a + jitter·(t_b − t_a)` and integrated exactly
+    against the segment's extinction, and attenuates the transmittance."""
+    channels = media[0].components()[0][0].shape[0]
+    dtype = origin.dtype
+    maps = shadow_maps if shadow_maps is not None else (None,) * len(lights)
 
     def step(carry, segment):
         transmittance, radiance = carry
@@ -195,18 +283,14 @@ def march_ray(media, lights, origin, direction, t_near, t_far, jitter, samples, 
             if shadow_map is not None:
                 contribution = contribution * shadow_map.visibility(position)
             source = source + contribution
-        if multiple is not None:
+        if len(segment) > 2:
             source = source + segment[2]
         optical_depth = extinction * length
         radiance = radiance + transmittance * source * length * segment_mean_transmittance(optical_depth)
         transmittance = transmittance * jnp.exp(-optical_depth)
-        return (transmittance, radiance), None
+        return transmittance, radiance
 
-    init = (jnp.ones((channels,), dtype), jnp.zeros((channels,), dtype))
-    (transmittance, radiance), _ = jax.lax.scan(step, init, segments)
-    return _with_background(media, lights, origin, direction, t_far, t_ground, t_surface, geometry, shadow_maps,
-                            sky, radiance, transmittance, None if not geometry else (surface_normal, surface_albedo),
-                            multiple)
+    return step
 
 
 def _with_background(media, lights, origin, direction, t_far, t_ground, t_surface, geometry, shadow_maps, sky,

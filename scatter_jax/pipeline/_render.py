@@ -14,7 +14,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
-from scatter_jax.integrate._march import MAX_RAY_LENGTH_M, march_ray
+from scatter_jax.integrate._march import MAX_RAY_LENGTH_M, march_rays
 from scatter_jax.lights._shadow_maps import build_shadow_maps
 from scatter_jax.media._grid_fog import attach_lights
 from scatter_jax.multiple._methods import describe, prepare_multiple
@@ -29,6 +29,23 @@ def default_chunk_rays() -> int:
     stay in cache (measured 4× faster than 16384 for box fog on the 2-core CI machine,
     benchmarks/baselines), 65536 on an accelerator, which needs wide batches to fill."""
     return 1024 if jax.default_backend() == "cpu" else 65536
+
+
+def _in_chunks(fn, rays, chunk):
+    """`fn` (a function of a batch of rays) over all rays, `chunk` at a time (`lax.map`; the last chunk padded
+    with copies of the last ray, its results dropped)."""
+    n = rays[0].shape[0]
+    if n <= chunk:
+        return fn(rays)
+    count = -(-n // chunk)
+    pad = count * chunk - n
+
+    def padded(x):
+        x = jnp.concatenate([x, jnp.repeat(x[-1:], pad, axis=0)]) if pad else x
+        return x.reshape((count, chunk) + x.shape[1:])
+
+    out = jax.lax.map(fn, jax.tree_util.tree_map(padded, rays))
+    return jax.tree_util.tree_map(lambda x: x.reshape((count * chunk,) + x.shape[2:])[:n], out)
 
 
 def trace_count() -> int:
@@ -66,15 +83,15 @@ def _render_layers(scene: Scene, jitter_texture):
     height, width, subsamples = near.shape
     jitter = jnp.broadcast_to(jitter_texture.astype(near.dtype)[..., None], near.shape)
 
-    def one_ray(ray):
-        direction, t_near, t_far, offset = ray
-        return march_ray(media, scene.lights, camera.position, direction, t_near, t_far, offset,
-                         options.samples, sky, options.interval_clipping, multiple, scene.geometry, shadow_maps,
-                         options.closed_form)
+    def march_chunk(rays):
+        direction, t_near, t_far, offset = rays
+        return march_rays(media, scene.lights, camera.position, direction, t_near, t_far, offset,
+                          options.samples, sky, options.interval_clipping, multiple, scene.geometry, shadow_maps,
+                          options.closed_form)
 
     rays = (directions.reshape(-1, 3), near.reshape(-1), far.reshape(-1), jitter.reshape(-1))
     chunk = options.chunk_rays or default_chunk_rays()
-    radiance, transmittance, depth, background = jax.lax.map(one_ray, rays, batch_size=chunk)
+    radiance, transmittance, depth, background = _in_chunks(march_chunk, rays, chunk)
     # Where each march ended: the far plane, the ground or a surface (`depth`), or its longest ray.
     ends = jnp.minimum(jnp.minimum(rays[2], depth), rays[1] + MAX_RAY_LENGTH_M)
     if multiple is not None:
