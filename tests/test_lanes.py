@@ -147,3 +147,16 @@ def test_march_rays_equals_march_ray(name):
         scale = max(float(np.max(np.abs(p[finite]))), 1e-300) if finite.any() else 1.0
         np.testing.assert_allclose(b[finite], p[finite], rtol=1e-12, atol=1e-13 * scale, err_msg=what)
     assert float(np.max(np.asarray(per_ray[0]))) > 0  # the scene scatters light into the camera
+
+
+def test_merge_sorted_equals_sort():
+    """`segment_boundaries` merges its sorted pieces (no comparison sort): the same array as sorting their union,
+    ties and empty-length pieces included."""
+    from scatter_jax.integrate._march import merge_sorted
+
+    rng = np.random.default_rng(3)
+    for _ in range(50):
+        a = np.sort(rng.integers(0, 12, rng.integers(1, 20)).astype(float))
+        b = np.sort(rng.integers(0, 12, rng.integers(1, 20)).astype(float))
+        merged = np.asarray(jax.jit(merge_sorted)(jnp.asarray(a), jnp.asarray(b)))
+        np.testing.assert_array_equal(merged, np.sort(np.concatenate([a, b])))

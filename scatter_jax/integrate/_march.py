@@ -15,6 +15,8 @@ A `lax.scan` runs over the segments with (transmittance, radiance) as its carry.
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -113,9 +115,18 @@ def segment_boundaries(media, lights, origin, direction, t_near, t_end, samples,
         t0 = jnp.minimum(jnp.maximum(t0, t_near), t_end)
         t1 = jnp.minimum(jnp.maximum(t1, t0), t_end)
         pieces.append(t0 + (t1 - t0) * fractions)
-    if len(pieces) == 1:
-        return pieces[0]
-    return jnp.sort(jnp.concatenate(pieces))
+    return functools.reduce(merge_sorted, pieces)
+
+
+def merge_sorted(a, b):
+    """The sorted union of two ascending arrays (with repeats): each element's place is its index plus the
+    number of the other's elements before it (binary searches), so no comparison sort runs (XLA's CPU sort
+    of a ray's 2·(samples + 1) boundaries took 90% of a point light's render)."""
+    before_a = jnp.searchsorted(b, a, side="left")   # b's elements < a[i]
+    before_b = jnp.searchsorted(a, b, side="right")  # a's elements ≤ b[j]: ties keep a first
+    merged = jnp.zeros((a.shape[0] + b.shape[0],), a.dtype)
+    merged = merged.at[jnp.arange(a.shape[0]) + before_a].set(a, unique_indices=True)
+    return merged.at[jnp.arange(b.shape[0]) + before_b].set(b, unique_indices=True)
 
 
 def march_ray(media, lights, origin, direction, t_near, t_far, jitter, samples, sky=None, clip_to_media=True,
