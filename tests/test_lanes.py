@@ -3,7 +3,8 @@
 `over_lanes` is a jaxpr interpreter: each rule (elementwise, shape, reduction, dot, nested jit, and the vmap
 fallback for the rest) is checked on a function that uses it, values and forward- and reverse-mode
 derivatives, against `jax.vmap` of the same function. `march_rays` is checked against `march_ray` vmapped on
-scenes of every kind of medium, light, surface and multiple scattering the renderer has.
+scenes of every kind of medium, light, surface and multiple scattering the renderer has (those whose step
+looks up tables keep the vmapped scan: `test_lanes_serve_the_scenes_without_tables`).
 """
 
 from __future__ import annotations
@@ -103,8 +104,7 @@ def _small(name, **render):
     return sj.load_scene(document, dtype=jnp.float64, base_dir=SCENES_DIR)
 
 
-@eqx.filter_jit
-def _both(scene):
+def _both_unjitted(scene):
     """march_rays and vmap(march_ray) on every ray of the scene's camera, prepared as `render` prepares."""
     media = tuple(m.prepare() for m in attach_lights(scene.media, scene.lights))
     sky = None if scene.sky is None else scene.sky.prepare(scene.lights[0].to_light)
@@ -121,6 +121,8 @@ def _both(scene):
                                                     *args))(*rays, jitter)
     return batched, per_ray
 
+
+_both = eqx.filter_jit(_both_unjitted)
 
 SCENES = {
     "box_directional": ("box_fog", {"closed_form": False}),
@@ -160,3 +162,28 @@ def test_merge_sorted_equals_sort():
         b = np.sort(rng.integers(0, 12, rng.integers(1, 20)).astype(float))
         merged = np.asarray(jax.jit(merge_sorted)(jnp.asarray(a), jnp.asarray(b)))
         np.testing.assert_array_equal(merged, np.sort(np.concatenate([a, b])))
+
+
+def test_lanes_serve_the_scenes_without_tables():
+    """Box fogs under directional, point and spot lights, and their multiple scattering (looked up before the
+    loop), march on lanes; a spherical atmosphere's column table and shadow maps keep the vmapped scan."""
+    import scatter_jax.integrate._march as march
+
+    calls = []
+    original = march.over_lanes
+
+    def spy(fn, n):
+        calls.append(n)
+        return original(fn, n)
+
+    expected = {"box_directional": True, "point": True, "spot": True, "multiple": True,
+                "atmosphere_height_fog": False, "surfaces_shadows": False}
+    march.over_lanes = spy
+    try:
+        for name, on_lanes in expected.items():
+            calls.clear()
+            file, render = SCENES[name]
+            eqx.filter_eval_shape(_both_unjitted, dataclasses.replace(_small(file, **render), document=None))
+            assert bool(calls) == on_lanes, name
+    finally:
+        march.over_lanes = original

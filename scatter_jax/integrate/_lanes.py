@@ -199,6 +199,43 @@ def _evaluate(jaxpr, consts, args, n):
     return [read(v) for v in jaxpr.outvars]
 
 
+def _runs_natively(eqn) -> bool:
+    """Whether `_apply` has a lane rule for the equation (not the vmap fallback)."""
+    name, params = eqn.primitive.name, eqn.params
+    if name in _ELEMENTWISE or name in _FOLDS or name == "concatenate":
+        return True
+    if name == "dot_general":
+        return not params["dimension_numbers"][1][0]
+    if name in ("broadcast_in_dim", "squeeze", "transpose", "rev", "slice"):
+        return len(eqn.invars) == 1
+    if name == "reshape":
+        return params.get("dimensions") is None
+    return False
+
+
+def _fallbacks(jaxpr, batched) -> int:
+    """How many equations with a batched operand the vmap fallback would run (nested jits counted inside)."""
+    batched_vars, count = {v for v, b in zip(jaxpr.invars, batched) if b}, 0
+    for eqn in jaxpr.eqns:
+        flags = [not isinstance(v, core.Literal) and v in batched_vars for v in eqn.invars]
+        if not any(flags):
+            continue
+        if eqn.primitive.name in _CALLS:
+            closed = eqn.params["jaxpr"] if "jaxpr" in eqn.params else eqn.params["call_jaxpr"]
+            count += _fallbacks(closed.jaxpr if isinstance(closed, core.ClosedJaxpr) else closed, flags)
+        elif not _runs_natively(eqn):
+            count += 1
+        batched_vars.update(eqn.outvars)
+    return count
+
+
+def fallback_count(fn, *examples) -> int:
+    """How many primitives of `fn` (per-ray, all arguments batched; `examples`: per-ray arrays or shape
+    structs) would run through the vmap fallback on lanes: 0 means XLA gets straight-line (n,) code."""
+    closed = jax.make_jaxpr(fn)(*examples)
+    return _fallbacks(closed.jaxpr, [True] * len(closed.jaxpr.invars))
+
+
 def over_lanes(fn, n: int):
     """`fn` (a per-ray function of pytrees of arrays) applied to n rays given as lanes.
 

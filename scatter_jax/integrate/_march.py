@@ -23,7 +23,7 @@ import numpy as np
 
 from scatter_jax.geometry._surfaces import first_hit, lambertian_radiance
 from scatter_jax.integrate._closed_form import box_single_scattering, closed_form_applies
-from scatter_jax.integrate._lanes import over_lanes, split_lanes
+from scatter_jax.integrate._lanes import fallback_count, over_lanes, split_lanes
 from scatter_jax.lights._lights import equiangular_fractions
 
 # Media unbounded along a ray (height fog, plane-parallel atmosphere at the horizon) end this far from the
@@ -180,8 +180,9 @@ def march_rays(media, lights, origin, directions, t_near, t_far, jitter, samples
 
     Everything before and after the loop over segments is `march_ray`'s, vmapped; the loop runs the same
     per-ray segment step with each ray's scalars as separate (n,) arrays (`_lanes.over_lanes`), which XLA's
-    CPU code vectorises across rays where a vmapped `lax.scan` gives it (n, 3) arrays it cannot. The result
-    is `march_ray`'s to rounding (the same operations per ray, fused differently).
+    CPU code vectorises across rays where a vmapped `lax.scan` gives it (n, 3) arrays it cannot. A step with
+    table lookups (spherical atmospheres, grid fogs, shadow maps, skylight) keeps the vmapped scan. The
+    result is `march_ray`'s to rounding (the same operations per ray, fused differently).
     """
     def per_ray(direction, near, far, offset):
         return march_ray(media, lights, origin, direction, near, far, offset, samples, sky, clip_to_media,
@@ -200,6 +201,16 @@ def march_rays(media, lights, origin, directions, t_near, t_far, jitter, samples
         direction, offset, weights = inputs
         return _segment_step(media, lights, shadow_maps, origin, direction, offset, weights)(carry, segment)
 
+    carry_example = (jnp.ones((channels,), origin.dtype),) * 2
+    segment_example = (plan["boundaries"][0, 0], plan["boundaries"][0, 1])
+    if multiple is not None:
+        segment_example = segment_example + (plan["multiple_source"][0, 0],)
+    first_ray = jax.tree_util.tree_map(lambda x: x[0], (directions, jitter, plan["weights"]))
+    if fallback_count(step, first_ray, carry_example, segment_example):
+        # Table lookups (gathers) and other primitives without a lane rule would run vmapped inside the loop,
+        # stacking and splitting the lanes around each: slower than the vmapped scan (measured: a sky fit's
+        # render), which such scenes keep.
+        return jax.vmap(per_ray)(directions, t_near, t_far, jitter)
     step_on_lanes = over_lanes(step, n)
     boundaries = plan["boundaries"].T  # (K + 1, n): segment i's ends are rows i and i + 1
     source = None if multiple is None else jnp.moveaxis(plan["multiple_source"], 0, -1)  # (K, c, n)
