@@ -25,9 +25,9 @@ from scatter_jax.scene._parse import Scene, with_render_options
 _traces = 0
 
 def default_chunk_rays() -> int:
-    """Rays marched at once when `render.chunk_rays` is 0: 1024 on a CPU, where a chunk's scan state must
-    stay in cache (measured 4× faster than 16384 for box fog on the 2-core CI machine,
-    benchmarks/baselines), 65536 on an accelerator, which needs wide batches to fill."""
+    """Rays marched at once when `render.chunk_rays` is 0: 1024 on a CPU, where a chunk's loop state must stay
+    in cache (`benchmarks/march_layout.py` times 1024 against 3600: docs/ray_march.md), 65536 on an
+    accelerator, which needs wide batches to fill."""
     return 1024 if jax.default_backend() == "cpu" else 65536
 
 
