@@ -21,6 +21,8 @@ lit by a directional, a point and a spot light (`benchmarks/baselines/native_lim
 
     python benchmarks/march_layout.py [--repeats 7] [--size 320x180] [--samples 64,256] [--devices 2]
 
+(It imports `benchmarks/baselines/native_limit.py` for the scenes and the timer: the `bench` extra, numba.)
+
 Writes benchmarks/results/march_layout.json.
 """
 
@@ -29,29 +31,20 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import statistics
 import subprocess
 import sys
-import time
 from pathlib import Path
+from unittest import mock
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-
-def cpu_name() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
+from benchmarks.baselines import native_limit  # noqa: E402
+from benchmarks.baselines.native_limit import interleaved_times  # noqa: E402
 
 
 def documents():
-    from benchmarks.baselines import native_limit
     return native_limit.scene_documents()
 
 
@@ -100,17 +93,15 @@ def _sharded(devices):
     return in_chunks
 
 
-def time_methods(methods, repeats):
-    """{name: [seconds]}: one warm-up call each, then `repeats` rounds, each method once a round."""
-    for fn in methods.values():
-        fn()
-    times = {name: [] for name in methods}
-    for _ in range(repeats):
-        for name, fn in methods.items():
-            start = time.perf_counter()
-            fn()
-            times[name].append(time.perf_counter() - start)
-    return times
+def _patched(module, name, value, scene):
+    """A timed call: the render of `scene` traced with `module.name` replaced by `value` (the render's jit
+    caches by the scene's static options, so each method's scene differs in them)."""
+    import scatter_jax as sj
+
+    def call():
+        with mock.patch.object(module, name, value):
+            return sj.render(scene).block_until_ready()
+    return call
 
 
 def run(width, height, samples_list, repeats, chunks, devices=1):
@@ -127,14 +118,7 @@ def run(width, height, samples_list, repeats, chunks, devices=1):
                 sharded = _sharded(devices)
                 scene = _scene(document, width, height, samples)
 
-                def two(scene=scene):
-                    saved = render_module._in_chunks
-                    render_module._in_chunks = sharded
-                    try:
-                        return sj.render(scene).block_until_ready()
-                    finally:
-                        render_module._in_chunks = saved
-                methods[f"lanes_{devices}_devices"] = two
+                methods[f"lanes_{devices}_devices"] = _patched(render_module, "_in_chunks", sharded, scene)
             else:
                 for chunk in chunks:
                     scene = _scene(document, width, height, samples, chunk)
@@ -142,17 +126,10 @@ def run(width, height, samples_list, repeats, chunks, devices=1):
                     methods[name] = (lambda s: lambda: sj.render(s).block_until_ready())(scene)
                 scan_scene = _scene(document, width, height, samples, 1024)
 
-                def scan(scene=scan_scene):
-                    saved = render_module.march_rays
-                    render_module.march_rays = _vmapped_scan
-                    try:
-                        return sj.render(scene).block_until_ready()
-                    finally:
-                        render_module.march_rays = saved
-                methods["vmapped_scan"] = scan
+                methods["vmapped_scan"] = _patched(render_module, "march_rays", _vmapped_scan, scan_scene)
             for name, fn in methods.items():
                 images[name] = np.asarray(fn())
-            times = time_methods(methods, repeats)
+            times = interleaved_times(methods, repeats)
             reference = next(iter(images.values()))
             for name, values in times.items():
                 median = statistics.median(values)
@@ -163,7 +140,7 @@ def run(width, height, samples_list, repeats, chunks, devices=1):
                                                               / np.max(np.abs(reference)))})
                 print(json.dumps({k: rows[-1][k] for k in ("light", "samples", "method", "median_s")}),
                       file=sys.stderr, flush=True)
-    return {"cpu": cpu_name(), "cpu_count": os.cpu_count(), "jax": jax.__version__, "devices": jax.device_count(),
+    return {"cpu": native_limit.machine()["cpu_model"], "cpu_count": os.cpu_count(), "jax": jax.__version__, "devices": jax.device_count(),
             "load_average_after": os.getloadavg(), "repeats": repeats, "rows": rows}
 
 
