@@ -128,15 +128,14 @@ SCENES = {
     "box_directional": ("box_fog", {"closed_form": False}),
     "point": ("fig7b_point", {}),
     "spot": ("fig7c_spot", {}),
+    "multiple": ("box_fog", {"scattering": "multiple", "closed_form": False}),
     "atmosphere_height_fog": ("default", {}),
     "surfaces_shadows": ("fig12_room", {}),
-    "street_spots": ("fig10_street", {}),
-    "grid_fog": ("fig9_grid_fog", {}),
-    "multiple": ("box_fog", {"scattering": "multiple", "closed_form": False}),
 }
+ON_LANES = ("box_directional", "point", "spot", "multiple")  # the others keep the vmapped scan
 
 
-@pytest.mark.parametrize("name", list(SCENES))
+@pytest.mark.parametrize("name", ON_LANES)
 def test_march_rays_equals_march_ray(name):
     file, render = SCENES[name]
     scene = dataclasses.replace(_small(file, **render), document=None)
@@ -157,11 +156,12 @@ def test_merge_sorted_equals_sort():
     from scatter_jax.integrate._march import merge_sorted
 
     rng = np.random.default_rng(3)
-    for _ in range(50):
-        a = np.sort(rng.integers(0, 12, rng.integers(1, 20)).astype(float))
-        b = np.sort(rng.integers(0, 12, rng.integers(1, 20)).astype(float))
-        merged = np.asarray(jax.jit(merge_sorted)(jnp.asarray(a), jnp.asarray(b)))
-        np.testing.assert_array_equal(merged, np.sort(np.concatenate([a, b])))
+    merge = jax.jit(jax.vmap(merge_sorted))  # one compilation per pair of lengths
+    for size_a, size_b in ((1, 1), (1, 9), (7, 3), (12, 12)):
+        a = np.sort(rng.integers(0, 8, (40, size_a)).astype(float), axis=1)
+        b = np.sort(rng.integers(0, 8, (40, size_b)).astype(float), axis=1)
+        merged = np.asarray(merge(jnp.asarray(a), jnp.asarray(b)))
+        np.testing.assert_array_equal(merged, np.sort(np.concatenate([a, b], axis=1), axis=1))
 
 
 def test_lanes_serve_the_scenes_without_tables():
@@ -176,8 +176,7 @@ def test_lanes_serve_the_scenes_without_tables():
         calls.append(n)
         return original(fn, n)
 
-    expected = {"box_directional": True, "point": True, "spot": True, "multiple": True,
-                "atmosphere_height_fog": False, "surfaces_shadows": False}
+    expected = {name: name in ON_LANES for name in SCENES}
     march.over_lanes = spy
     try:
         for name, on_lanes in expected.items():

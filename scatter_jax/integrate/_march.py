@@ -169,26 +169,31 @@ def march_ray(media, lights, origin, direction, t_near, t_far, jitter, samples, 
                             geometry, shadow_maps, sky, radiance, transmittance, plan["surface"], multiple)
 
 
-# Segments a `march_rays` loop iteration marches (`fori_loop`'s unroll): fewer loop overheads, a longer body.
+# Segments a `march_rays` loop iteration marches on lanes (`fori_loop`'s unroll): 1 was no faster than the
+# vmapped scan; 4 is 1.2–1.6× faster and compiles longer (a test's small render: 23 s → 33 s).
 MARCH_UNROLL = 4
+# Frames of fewer segment evaluations (rays × samples) than this keep the vmapped scan: there the longer
+# compile costs more than lanes save (320×180 at 64 samples is 3.7 M).
+LANES_MIN_EVALUATIONS = 2 ** 21
 
 
 def march_rays(media, lights, origin, directions, t_near, t_far, jitter, samples, sky=None, clip_to_media=True,
-               multiple=None, geometry=(), shadow_maps=None, closed_form=False):
+               multiple=None, geometry=(), shadow_maps=None, closed_form=False, on_lanes=True):
     """`march_ray` for n rays at once: `directions` (n, 3), `t_near`, `t_far`, `jitter` (n,); returns its four
     results with a leading axis of n.
 
     Everything before and after the loop over segments is `march_ray`'s, vmapped; the loop runs the same
     per-ray segment step with each ray's scalars as separate (n,) arrays (`_lanes.over_lanes`), which XLA's
     CPU code vectorises across rays where a vmapped `lax.scan` gives it (n, 3) arrays it cannot. A step with
-    table lookups (spherical atmospheres, grid fogs, shadow maps, skylight) keeps the vmapped scan. The
-    result is `march_ray`'s to rounding (the same operations per ray, fused differently).
+    table lookups (spherical atmospheres, grid fogs, shadow maps, skylight) keeps the vmapped scan, as does
+    `on_lanes=False` (static; the render's choice for small frames, `LANES_MIN_EVALUATIONS`). The result is
+    `march_ray`'s to rounding (the same operations per ray, fused differently).
     """
     def per_ray(direction, near, far, offset):
         return march_ray(media, lights, origin, direction, near, far, offset, samples, sky, clip_to_media,
                          multiple, geometry, shadow_maps, closed_form)
 
-    if closed_form and closed_form_applies(media, lights, multiple, shadow_maps, clip_to_media):
+    if not on_lanes or (closed_form and closed_form_applies(media, lights, multiple, shadow_maps, clip_to_media)):
         return jax.vmap(per_ray)(directions, t_near, t_far, jitter)  # no loop to run on lanes
     n = directions.shape[0]
     plan = jax.vmap(lambda d, a, b, j: _ray_plan(media, lights, origin, d, a, b, j, samples, clip_to_media,

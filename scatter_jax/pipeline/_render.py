@@ -14,7 +14,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
-from scatter_jax.integrate._march import MAX_RAY_LENGTH_M, march_rays
+from scatter_jax.integrate._march import LANES_MIN_EVALUATIONS, MAX_RAY_LENGTH_M, march_rays
 from scatter_jax.lights._shadow_maps import build_shadow_maps
 from scatter_jax.media._grid_fog import attach_lights
 from scatter_jax.multiple._methods import describe, prepare_multiple
@@ -83,11 +83,13 @@ def _render_layers(scene: Scene, jitter_texture):
     height, width, subsamples = near.shape
     jitter = jnp.broadcast_to(jitter_texture.astype(near.dtype)[..., None], near.shape)
 
+    on_lanes = near.size * options.samples >= LANES_MIN_EVALUATIONS  # static: shapes and options
+
     def march_chunk(rays):
         direction, t_near, t_far, offset = rays
         return march_rays(media, scene.lights, camera.position, direction, t_near, t_far, offset,
                           options.samples, sky, options.interval_clipping, multiple, scene.geometry, shadow_maps,
-                          options.closed_form)
+                          options.closed_form, on_lanes)
 
     rays = (directions.reshape(-1, 3), near.reshape(-1), far.reshape(-1), jitter.reshape(-1))
     chunk = options.chunk_rays or default_chunk_rays()
