@@ -48,12 +48,17 @@ class Lanes:
         self.cells = cells
 
 
-def split_lanes(x) -> np.ndarray:
-    """(..., n) array → object array (...) of its (n,) lanes."""
-    cells = np.empty(x.shape[:-1], object)
-    for index in np.ndindex(cells.shape):
+def _indexed(x, shape) -> np.ndarray:
+    """Object array of `shape` (leading axes of x) holding x[index] at each index."""
+    cells = np.empty(shape, object)
+    for index in np.ndindex(shape):
         cells[index] = x[index]
     return cells
+
+
+def split_lanes(x) -> np.ndarray:
+    """(..., n) array → object array (...) of its (n,) lanes."""
+    return _indexed(x, x.shape[:-1])
 
 
 def stack_lanes(cells, n: int):
@@ -67,10 +72,7 @@ def stack_lanes(cells, n: int):
 def _scalars(x) -> np.ndarray:
     """An unbatched array as an object array of its (0-d) elements."""
     x = jnp.asarray(x)
-    cells = np.empty(x.shape, object)
-    for index in np.ndindex(x.shape):
-        cells[index] = x[index]
-    return cells
+    return _indexed(x, x.shape)
 
 
 def _cells_of(value, shape=None):
@@ -137,39 +139,40 @@ def _through_vmap(eqn, values, n):
 
 
 def _apply(eqn, values, n):
+    """The equation on lanes: its lane rule where `_runs_natively` says it has one, else the vmap fallback
+    (one decision, shared with `fallback_count`)."""
     name, params = eqn.primitive.name, eqn.params
-    if name in _ELEMENTWISE:
-        return _elementwise(eqn, values, n)
-    if name in _FOLDS:
-        return [Lanes(_fold(_FOLDS[name], values[0].cells, tuple(params["axes"]), n))]
-    if name == "dot_general" and not params["dimension_numbers"][1][0]:  # no batch dimensions
-        return _dot(eqn, values, n)
     if name in _CALLS:
         closed = params["jaxpr"] if "jaxpr" in params else params["call_jaxpr"]
         if not isinstance(closed, core.ClosedJaxpr):
             closed = core.ClosedJaxpr(closed, ())
         return _evaluate(closed.jaxpr, closed.consts, values, n)
-    if len(values) == 1:
-        cells = values[0].cells
-        if name == "broadcast_in_dim":
-            shape, dims = params["shape"], params["broadcast_dimensions"]
-            expanded = cells.reshape([cells.shape[dims.index(i)] if i in dims else 1 for i in range(len(shape))])
-            return [Lanes(np.broadcast_to(expanded, shape))]
-        if name == "reshape" and params.get("dimensions") is None:
-            return [Lanes(cells.reshape(params["new_sizes"]))]
-        if name == "squeeze":
-            return [Lanes(cells.reshape(eqn.outvars[0].aval.shape))]
-        if name == "transpose":
-            return [Lanes(cells.transpose(params["permutation"]))]
-        if name == "rev":
-            return [Lanes(np.flip(cells, tuple(params["dimensions"])))]
-        if name == "slice":
-            strides = params["strides"] or (1,) * len(params["start_indices"])
-            return [Lanes(cells[tuple(slice(a, b, s) for a, b, s in
-                                      zip(params["start_indices"], params["limit_indices"], strides))])]
+    if not _runs_natively(eqn):
+        return _through_vmap(eqn, values, n)
+    if name in _ELEMENTWISE:
+        return _elementwise(eqn, values, n)
+    if name in _FOLDS:
+        return [Lanes(_fold(_FOLDS[name], values[0].cells, tuple(params["axes"]), n))]
+    if name == "dot_general":
+        return _dot(eqn, values, n)
     if name == "concatenate":
         return [Lanes(np.concatenate([_cells_of(v) for v in values], axis=params["dimension"]))]
-    return _through_vmap(eqn, values, n)
+    cells = values[0].cells  # the shape primitives: one operand, its lanes rearranged
+    if name == "broadcast_in_dim":
+        shape, dims = params["shape"], params["broadcast_dimensions"]
+        expanded = cells.reshape([cells.shape[dims.index(i)] if i in dims else 1 for i in range(len(shape))])
+        return [Lanes(np.broadcast_to(expanded, shape))]
+    if name == "reshape":
+        return [Lanes(cells.reshape(params["new_sizes"]))]
+    if name == "squeeze":
+        return [Lanes(cells.reshape(eqn.outvars[0].aval.shape))]
+    if name == "transpose":
+        return [Lanes(cells.transpose(params["permutation"]))]
+    if name == "rev":
+        return [Lanes(np.flip(cells, tuple(params["dimensions"])))]
+    strides = params["strides"] or (1,) * len(params["start_indices"])  # slice
+    return [Lanes(cells[tuple(slice(a, b, s) for a, b, s in
+                              zip(params["start_indices"], params["limit_indices"], strides))])]
 
 
 def _bind(eqn, *args):
@@ -209,7 +212,7 @@ def _runs_natively(eqn) -> bool:
     if name in ("broadcast_in_dim", "squeeze", "transpose", "rev", "slice"):
         return len(eqn.invars) == 1
     if name == "reshape":
-        return params.get("dimensions") is None
+        return len(eqn.invars) == 1 and params.get("dimensions") is None
     return False
 
 

@@ -195,27 +195,27 @@ def march_rays(media, lights, origin, directions, t_near, t_far, jitter, samples
 
     if not on_lanes or (closed_form and closed_form_applies(media, lights, multiple, shadow_maps, clip_to_media)):
         return jax.vmap(per_ray)(directions, t_near, t_far, jitter)  # no loop to run on lanes
-    n = directions.shape[0]
-    plan = jax.vmap(lambda d, a, b, j: _ray_plan(media, lights, origin, d, a, b, j, samples, clip_to_media,
-                                                 multiple, geometry))(directions, t_near, t_far, jitter)
     channels = media[0].components()[0][0].shape[0]
-    per_ray_inputs = jax.tree_util.tree_map(lambda x: split_lanes(jnp.moveaxis(x, 0, -1)),
-                                            (directions, jitter, plan["weights"]))
 
     def step(inputs, carry, segment):
         direction, offset, weights = inputs
         return _segment_step(media, lights, shadow_maps, origin, direction, offset, weights)(carry, segment)
 
-    carry_example = (jnp.ones((channels,), origin.dtype),) * 2
-    segment_example = (plan["boundaries"][0, 0], plan["boundaries"][0, 1])
-    if multiple is not None:
-        segment_example = segment_example + (plan["multiple_source"][0, 0],)
-    first_ray = jax.tree_util.tree_map(lambda x: x[0], (directions, jitter, plan["weights"]))
+    # Whether the step runs on lanes is decided from its jaxpr at per-ray shapes, before anything is vmapped.
+    dtype = origin.dtype
+    first_ray = (directions[0], jitter[0], _directional_weights(media, lights, directions[0]))
+    carry_example = (jnp.ones((channels,), dtype),) * 2
+    segment_example = (t_near[0], t_far[0]) + (() if multiple is None else (jnp.zeros((channels,), dtype),))
     if fallback_count(step, first_ray, carry_example, segment_example):
         # Table lookups (gathers) and other primitives without a lane rule would run vmapped inside the loop,
         # stacking and splitting the lanes around each: slower than the vmapped scan (measured: a sky fit's
         # render), which such scenes keep.
         return jax.vmap(per_ray)(directions, t_near, t_far, jitter)
+    n = directions.shape[0]
+    plan = jax.vmap(lambda d, a, b, j: _ray_plan(media, lights, origin, d, a, b, j, samples, clip_to_media,
+                                                 multiple, geometry))(directions, t_near, t_far, jitter)
+    per_ray_inputs = jax.tree_util.tree_map(lambda x: split_lanes(jnp.moveaxis(x, 0, -1)),
+                                            (directions, jitter, plan["weights"]))
     step_on_lanes = over_lanes(step, n)
     boundaries = plan["boundaries"].T  # (K + 1, n): segment i's ends are rows i and i + 1
     source = None if multiple is None else jnp.moveaxis(plan["multiple_source"], 0, -1)  # (K, c, n)
@@ -262,15 +262,7 @@ def _ray_plan(media, lights, origin, direction, t_near, t_far, jitter, samples, 
     extra = () if multiple is None else multiple.view_intervals(origin, direction)
     boundaries = segment_boundaries(media, lights, origin, direction, t_near, t_end, samples, clip_to_media,
                                      extra)
-    # The phase of each (light, medium component) is constant along the ray for directional lights.
-    weights = []
-    for light in lights:
-        if light.positional:
-            weights.append(None)
-            continue
-        weights.append([tuple(None if phase is None else beta * phase.between(direction, light.to_light)
-                              for beta, _, phase in m.components())
-                        for m in media])
+    weights = _directional_weights(media, lights, direction)
     plan = {"t_ground": t_ground, "t_surface": t_surface, "surface": surface, "t_end": t_end,
             "boundaries": boundaries, "weights": weights, "channels": media[0].components()[0][0].shape[0]}
     if multiple is not None:
@@ -282,6 +274,20 @@ def _ray_plan(media, lights, origin, direction, t_near, t_far, jitter, samples, 
         densities = jax.vmap(lambda x: tuple(medium.densities(x) for medium in media))(positions)
         plan["multiple_source"] = multiple.ray_source(positions, direction, densities)
     return plan
+
+
+def _directional_weights(media, lights, direction):
+    """β·p(d·l) per (light, medium, component), constant along the ray for directional lights (None for
+    positional lights, which evaluate their phase at every segment, and for components without a phase)."""
+    weights = []
+    for light in lights:
+        if light.positional:
+            weights.append(None)
+            continue
+        weights.append([tuple(None if phase is None else beta * phase.between(direction, light.to_light)
+                              for beta, _, phase in m.components())
+                        for m in media])
+    return weights
 
 
 def _segment_step(media, lights, shadow_maps, origin, direction, jitter, weights):
