@@ -112,7 +112,7 @@ def test_thin_start_fit_compiles_once_and_result_json_records_the_orders(tmp_pat
     assert render_run([str(tmp_path / "truth.json"), "-o", str(tmp_path / "target.exr")]) == 0
     header = io.read_exr(str(tmp_path / "target.exr"))["header"]
     assert header["scattering"] == "multiple" and header["multiple_method"] == "lut"
-    assert json.loads(header["multiple_orders"]) == ["series"] and header["multiple_grid"] == "4"
+    assert json.loads(header["multiple_orders"]) == ["series"] and json.loads(header["multiple_grid"]) == [4]
     start = _doc(0.0003, method="lut", directions=8)
     (tmp_path / "start.json").write_text(json.dumps(start))
     assert scatter_jax.load_scene(start).options.multiple.resolved == (1,)
@@ -125,6 +125,6 @@ def test_thin_start_fit_compiles_once_and_result_json_records_the_orders(tmp_pat
     result = json.loads((tmp_path / "result.json").read_text())
     assert result["scattering"] == "multiple" and result["method"] == "lut"
     assert result["orders"] == ["series"] and result["region_orders"] == [[1]]
-    assert result["tables"] == {"grid": 4, "neighbours": 0, "directions": 8}
+    assert result["tables"] == {"grid": [4], "neighbours": 0, "directions": 8}
     assert result["orders_range"]["beta"] == pytest.approx([3e-5, 3e-3])
     assert result["params"]["beta"] == pytest.approx(0.001, rel=0.02)

@@ -99,11 +99,14 @@ def test_escape_probability_converges():
 
 
 def test_warns_outside_the_validated_range():
-    """Loading warns once per medium beyond voxels of τ 1 or g 0.85, naming τ, albedo and g; the validated
-    test box does not."""
-    _, messages = _load(haze_doc())
+    """Loading warns once per medium beyond voxels of τ 1 or g 0.85, naming τ, albedo and g and the grid; the
+    validated test box does not, nor the haze on the box's default 16³ grid (its voxels of τ 0.56)."""
+    coarse = haze_doc()
+    coarse["render"]["multiple"] = {"grid": 8}
+    _, messages = _load(coarse)
     assert len(messages) == 1 and "box τ 3–9" in messages[0] and "albedo 1" in messages[0], messages
-    assert "g 0.00" in messages[0]
+    assert "g 0.00" in messages[0] and "8³ grid" in messages[0]
+    assert _load(haze_doc())[1] == []
     forward = haze_doc(beta=(0.01, 0.01, 0.01))
     forward["media"][0]["phase"] = {"kind": "hg", "g": 0.95}
     _, messages = _load(forward)
@@ -114,3 +117,33 @@ def test_warns_outside_the_validated_range():
     single = haze_doc()
     single["render"]["scattering"] = "single"
     assert _load(single)[1] == []
+
+
+def test_isotropic_tail_by_ffts_equals_the_dense_operator():
+    """A homogeneous box applies the isotropic tail's operator by FFTs (any grid); it equals the dense
+    (N × N) pair sum a grid fog uses, with all voxels and with a stencil, in float64."""
+    medium = scatter_jax.load_scene(haze_doc(), dtype=jnp.float64).media[0].prepare()
+    ((beta, absorption, phase),) = medium.components()
+    _, chi_k, forward = ms.delta_m_phase(phase, beta.dtype)
+    extinction = (1.0 - chi_k[1]) * (1.0 - forward) * beta + absorption
+    x = jnp.asarray(np.random.default_rng(4).random((3, 6 ** 3)))
+    voxels = ms._Voxels(medium, 6)
+    for neighbours in (0, 40):
+        stencil = ms._stencil(6, neighbours)
+        dense = np.asarray(ms._dense_symmetric(voxels, extinction, stencil)(x))
+        convolved = np.asarray(ms._convolved_symmetric(voxels, extinction, stencil)(x))
+        assert dense.dtype == np.float64
+        np.testing.assert_allclose(convolved, dense, rtol=1e-12, atol=1e-14 * np.max(np.abs(dense)))
+
+
+def test_default_grid_is_chosen_by_the_medium_and_named():
+    """`grid: 0` (the default): 16³ for a homogeneous box, 8³ for a grid fog; the metadata names each."""
+    scene, _ = _load(haze_doc())
+    assert scatter_jax.render_metadata(scene)["grid"] == [16]
+    fog = haze_doc()
+    fog["media"][0].update(kind="grid_fog", density=np.ones((3, 3, 3)).tolist())
+    scene, _ = _load(fog)
+    assert scatter_jax.render_metadata(scene)["grid"] == [8]
+    fog["render"]["multiple"] = {"grid": 5}
+    scene, _ = _load(fog)
+    assert scatter_jax.render_metadata(scene)["grid"] == [5]

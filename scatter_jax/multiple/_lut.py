@@ -79,7 +79,7 @@ from scatter_jax.integrate._march import (
     segment_mean_transmittance,
 )
 from scatter_jax.media._media import EarthAtmosphere
-from scatter_jax.multiple._source import MultipleSource, medium_orders
+from scatter_jax.multiple._source import MultipleSource, medium_orders, table_grid
 
 LUT_ALTITUDES = 32  # altitude rows of each layered medium's table (Hillaire: 32)
 LUT_COS_ZENITHS = 32  # cos sun zenith nodes over [−1, 1] (Hillaire: 32)
@@ -580,7 +580,7 @@ def build(scene, media, options) -> tuple[SkyAverage | None, list]:
     if options.method == "lut":
         for index, medium in enumerate(media):
             if medium.is_bounded and medium_orders(options, index) != 1:
-                lut = build_voxel_lut(medium, media, scene.lights, options.grid, options.directions, sky, series)
+                lut = build_voxel_lut(medium, media, scene.lights, table_grid(options), options.directions, sky, series)
                 sources.append(VoxelSource(lut=lut, betas=component_betas(medium), cosines=component_cosines(medium),
                                            medium_index=index))
     return sky, sources

@@ -36,8 +36,10 @@ from scatter_jax.multiple._source import (
     MultipleOptions,
     MultipleSource,
     SumOfSources,
+    medium_grid,
     medium_orders,
     region_orders,
+    table_grid,
     unresolved_orders,
 )
 
@@ -233,7 +235,7 @@ def describe(options, media, lights=()) -> dict:
     none, single scattering only; "series" where the table's geometric series 1/(1 − f_ms) sums all orders,
     the altitude table's and the "lut" voxel table's), `region_orders` per medium and light (segmented: a
     positional light's region in a height fog; 1 where none is built), `tail`, `tolerance` and the table
-    sizes: `grid` (voxels per axis, segmented and voxel table), `neighbours`, `directions` (the lut method's
+    sizes: `grid` (voxels per axis per medium, segmented or voxel table; None where none), `neighbours`, `directions` (the lut method's
     sphere integrals) and `altitude_table` ([altitudes, cos sun zeniths], where a layered medium takes it)."""
     if options.scattering != "multiple":
         return {"scattering": options.scattering}
@@ -253,8 +255,11 @@ def describe(options, media, lights=()) -> dict:
         orders = [1] * len(media)
     regions = [[region_orders(m, i, k) if m.method == "segmented" and serves_region(medium, light) else 1
                 for k, light in enumerate(lights)] for i, medium in enumerate(media)]
+    # Voxels per axis per medium: the segmented grid or the lut method's voxel table (None: no grid).
+    grids = [(medium_grid(m, medium) if m.method == "segmented" else table_grid(m)) if medium.is_bounded else None
+             for medium in media]
     out = {"scattering": "multiple", "method": m.method, "orders": orders, "region_orders": regions,
-           "tail": m.tail, "tolerance": m.tolerance, "grid": m.grid, "neighbours": m.neighbours,
+           "tail": m.tail, "tolerance": m.tolerance, "grid": grids, "neighbours": m.neighbours,
            "directions": m.directions}
     if any(medium.is_layered for medium in media) and m.orders != 1:
         out["altitude_table"] = [multiple_lut.LUT_ALTITUDES, multiple_lut.LUT_COS_ZENITHS]

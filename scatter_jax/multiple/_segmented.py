@@ -69,8 +69,9 @@ voxel-averaged escape probability from the box (`escape_probability`, `_energy_c
 column sums are then below 1 and bound its spectral radius. Orders beyond the last computed one are added
 (`render.multiple.tail`) as the geometric series of the last two orders' ratio, capped by that bound
 (`_geometric_tail`), for the directional parts, and summed exactly for the isotropic part: one more order,
-then $(I - A)^{-1}A$ of it with A the operator's isotropic block in the similarity-scaled medium (a dense solve
-per channel up to `DENSE_TAIL_VOXELS` voxels, `_isotropic_tail`); in a box tens of mean free paths thick the
+then $(I - A)^{-1}A$ of it with A the operator's isotropic block in the similarity-scaled medium (conjugate
+gradients per channel, A applied by FFTs in a homogeneous box and as a dense matrix in a grid fog of up to
+`DENSE_TAIL_VOXELS` voxels, `_isotropic_tail`); in a box tens of mean free paths thick the
 last order's shape is still far from the slowest mode, and the geometric series alone left its middle dark.
 Order 1 is averaged over `ORDER_ONE_SUBVOXEL`³ points of each voxel (e^{−τ} is convex across a thick voxel).
 Loading a scene warns where a bounded medium is beyond the range where the method is accurate
@@ -102,7 +103,7 @@ import numpy as np
 
 from scatter_jax.geometry._intersect import ray_box
 from scatter_jax.integrate._march import light_transmittance, segment_mean_transmittance
-from scatter_jax.multiple._source import MultipleSource, medium_orders, region_orders
+from scatter_jax.multiple._source import MultipleSource, medium_grid, medium_orders, region_orders
 
 # The degree L of the voxels' spherical-harmonic radiance: (L + 1)² = 16 numbers per voxel and channel. δ-M keeps
 # the phase's moments up to L and treats the rest of its forward peak as unscattered (`delta_m_phase`). L = 2 is
@@ -143,8 +144,9 @@ MAX_TAIL_RATIO = 0.98
 ESCAPE_NODES = 2
 ESCAPE_DIRECTIONS = 96
 ESCAPE_COLUMN_POINTS = 8
-# The most voxels for which the orders beyond the last are summed exactly in their isotropic part (a dense
-# (N × N) solve per channel, `_isotropic_tail`); above it (grids finer than 10³) the geometric tail alone.
+# The most voxels of a grid fog for which the orders beyond the last are summed exactly in their isotropic part
+# (a dense (N × N) operator per channel, `_isotropic_tail`); above it (grids finer than 10³) the geometric tail
+# alone. A homogeneous box applies that operator by FFTs, at any grid.
 DENSE_TAIL_VOXELS = 1000
 # Conjugate-gradient iterations of that sum (`_conjugate_gradients`): the system's condition number is below
 # (1 + r)/(1 − r), r the largest fraction a voxel scatters again (≤ 0.97 in the albedo-1 boxes of τ 20).
@@ -198,7 +200,7 @@ def range_warnings(media, options) -> list:
         if not medium.is_bounded or medium_orders(options, index) < 2:
             continue
         try:
-            message = _range_message(medium, options.grid)
+            message = _range_message(medium, medium_grid(options, medium))
         except (jax.errors.ConcretizationTypeError, jax.errors.TracerArrayConversionError):
             return []
         if message:
@@ -877,24 +879,25 @@ def build_medium(index, medium, media, scene, options, orders, lights=None) -> S
     lights = tuple(scene.lights) if lights is None else tuple(lights)
     ((beta, absorption, phase),) = medium.components()
     dtype = beta.dtype
-    voxels = _Voxels(medium, options.grid)
+    grid = medium_grid(options, medium)
+    voxels = _Voxels(medium, grid)
     p_k, chi_k, forward = delta_m_phase(phase, dtype)
     forward_beta = forward * beta  # f β (m⁻¹): the part of the scattering δ-M counts as unscattered
     scaled_beta = beta - forward_beta
     sigma_s = voxels.density[:, None] * scaled_beta[None, :]
     extinction = scaled_beta + absorption
     sigma_t = voxels.density[:, None] * extinction[None, :]
-    stencil = _stencil(options.grid, options.neighbours)
+    stencil = _stencil(grid, options.neighbours)
     if voxels.heterogeneous:
         gather = _gather_operator(voxels, sigma_s, sigma_t, extinction, p_k, chi_k, stencil)
     else:
         gather = _convolution_operator(voxels, sigma_s, sigma_t, extinction, p_k, chi_k, stencil)
     albedo = scaled_beta / jnp.where(extinction > 0, extinction, 1.0)
     gather, rescattered = _energy_conserving(gather, albedo * (1.0 - escape_probability(voxels, medium, extinction)))
-    dense_tail = options.tail and voxels.centres.shape[0] <= DENSE_TAIL_VOXELS
+    dense_tail = options.tail and (not voxels.heterogeneous or voxels.centres.shape[0] <= DENSE_TAIL_VOXELS)
     if dense_tail:
         propagate = _isotropic_tail(voxels, medium, scaled_beta, absorption, chi_k, stencil)
-    cells = VIEW_UPSAMPLING * options.grid
+    cells = VIEW_UPSAMPLING * grid
     fine = _fine_centres(medium, cells)
     to_camera = scene.camera.position - fine
     camera_distance = jnp.linalg.norm(to_camera, axis=-1)
@@ -920,7 +923,7 @@ def build_medium(index, medium, media, scene, options, orders, lights=None) -> S
                 following = gather(s)
                 tail = tail.at[:, 0, :].set(following[:, 0, :] + propagate(following[:, 0, :]))
             total = total + tail
-    fine_total = _upsample(total.reshape(total.shape[0], -1), options.grid, cells, dtype).reshape(
+    fine_total = _upsample(total.reshape(total.shape[0], -1), grid, cells, dtype).reshape(
         (-1,) + total.shape[1:])
     fine_total = fine_total * (1.0 - forward)
     radiance = jnp.sum(angular_basis(toward_camera)[:, :, None] * fine_total, axis=1) * view_gain
@@ -940,7 +943,7 @@ def build_medium(index, medium, media, scene, options, orders, lights=None) -> S
     step = jnp.max(medium_spacing)
     probes = near_point + jnp.concatenate([jnp.zeros((1, 3), dtype), step * jnp.eye(3, dtype=dtype),
                                            -step * jnp.eye(3, dtype=dtype)])
-    probed = _interpolate(total.reshape(total.shape[0], -1), options.grid, medium, probes).reshape(
+    probed = _interpolate(total.reshape(total.shape[0], -1), grid, medium, probes).reshape(
         (7,) + total.shape[1:]) * (1.0 - forward)
     near_gradient = (probed[1:4] - probed[4:7]) / (2.0 * step)
     return SegmentedSource(table=table, near_point=near_point, near_harmonics=probed[0], near_gradient=near_gradient,
@@ -1076,8 +1079,10 @@ def _isotropic_tail(voxels, medium, scaled_beta, absorption, chi_k, stencil):
     r"""The map $r \mapsto \sum_{k\ge1} A^k r = (I - A)^{-1}A\,r$ (N, c) → (N, c) on the isotropic part of an
     order, A the gather's isotropic block (the l = 0 → l = 0 terms: $p_0\,\sigma_s(j)T_{ij}K_{ij}$ and the own
     ball) in the similarity-scaled medium $\sigma_s^* = (1 - g')\sigma_s'$, $\sigma_t^* = \sigma_t' - g'\sigma_s'$
-    (g' the δ-M scaled phase's mean cosine), energy-conserving as the gather (`_energy_conserving`). A dense
-    solve per channel (N ≤ `DENSE_TAIL_VOXELS`); traced in β, g, ρ, its cost fixed by the grid.
+    (g' the δ-M scaled phase's mean cosine), energy-conserving as the gather (`_energy_conserving`). Solved per
+    channel by conjugate gradients; the symmetric part S of A is applied by FFTs in a homogeneous box (a
+    convolution, any grid: `_convolved_symmetric`) and as a dense (N × N) matrix in a grid fog (N ≤
+    `DENSE_TAIL_VOXELS`); traced in β, g, ρ, its cost fixed by the grid.
 
     Why: high orders are nearly isotropic, and an isotropic medium of the transport coefficient carries their
     scalar flux as the anisotropic one does (the similarity relation behind diffusion's σ_tr); the full
@@ -1088,6 +1093,40 @@ def _isotropic_tail(voxels, medium, scaled_beta, absorption, chi_k, stencil):
     g_scaled = chi_k[1]  # χ'_1
     sigma_scaled = (1.0 - g_scaled) * scaled_beta
     extinction = sigma_scaled + absorption
+    sigma_s = voxels.density[:, None] * sigma_scaled[None, :]  # (N, c)
+    sigma_t = voxels.density[:, None] * extinction[None, :]
+    # A = S diag(d): S (c, N, N) symmetric (receiver i, source j: p₀T_ijK_ij, and the own ball's a·(1 − e^{−σ_t a})/
+    # (σ_t a) on the diagonal), d (N, c) the sources' σ_s times the energy-conserving scale.
+    own = (voxels.radius * segment_mean_transmittance(sigma_t * voxels.radius)).T  # (c, N)
+    if voxels.heterogeneous:
+        off_diagonal = _dense_symmetric(voxels, extinction, stencil)
+    else:
+        off_diagonal = _convolved_symmetric(voxels, extinction, stencil)
+
+    def symmetric(x):  # S x, x (c, N)
+        return off_diagonal(x) + own * x
+
+    albedo = sigma_scaled / jnp.where(extinction > 0, extinction, 1.0)
+    rescattered = albedo * (1.0 - escape_probability(voxels, medium, extinction))
+    discrete = symmetric(sigma_s.T).T  # row sums = the column sums of σ_t (symmetry)
+    scale = jnp.where(discrete > 0, rescattered / jnp.where(discrete > 0, discrete, 1.0), 1.0)
+    root = jnp.sqrt(sigma_s * scale).T  # (c, N): d^{1/2}
+    # Â = d^{1/2} S d^{1/2} is symmetric with eigenvalues below 1 in modulus (A's column sums are), so I − Â is
+    # positive definite: conjugate gradients, a fixed number of iterations (XLA's CPU LU took 0.3–0.9 s for
+    # three 512² systems, CG 10 ms).
+
+    def propagate(r):
+        # y = Σ_{k≥1} A^k r solves y = A(r + y); with u = d^{1/2}(r + y): (I − Â)u = d^{1/2}r and y = S d^{1/2}u.
+        rhs = root * r.T / (1.0 - g_scaled)
+        u = _conjugate_gradients(lambda v: root * symmetric(root * v), rhs)
+        return symmetric(root * u).T
+
+    return propagate
+
+
+def _dense_symmetric(voxels, extinction, stencil):
+    """x ↦ S x (c, N) → (c, N) off the diagonal of `_isotropic_tail`'s S, S_ij = p₀ T_ij K_ij, as a dense
+    matrix per channel (the pairs' columns through a grid fog's densities)."""
     n = voxels.centres.shape[0]
     centres = voxels.centres
     offset = centres[:, None, :] - centres[None, :, :]
@@ -1106,35 +1145,44 @@ def _isotropic_tail(voxels, medium, scaled_beta, absorption, chi_k, stencil):
     else:
         column = voxels.density[0] * distance_safe
     kernel = jnp.where(keep, ball_kernel(distance_safe, voxels.radius), 0.0) / (4.0 * math.pi)
-    sigma_s = voxels.density[:, None] * sigma_scaled[None, :]  # (N, c)
-    sigma_t = voxels.density[:, None] * extinction[None, :]
-    # A = S diag(d): S (c, N, N) symmetric (receiver i, source j: p₀T_ijK_ij, and the own ball's a·(1 − e^{−σ_t a})/
-    # (σ_t a) on the diagonal), d (N, c) the sources' σ_s times the energy-conserving scale.
-    symmetric = jnp.moveaxis(jnp.exp(-column[..., None] * extinction) * kernel[..., None], -1, 0)
-    own = voxels.radius * segment_mean_transmittance(sigma_t * voxels.radius)  # (N, c)
-    symmetric = symmetric + jnp.moveaxis(own, -1, 0)[:, :, None] * jnp.eye(n, dtype=symmetric.dtype)
-    albedo = sigma_scaled / jnp.where(extinction > 0, extinction, 1.0)
-    rescattered = albedo * (1.0 - escape_probability(voxels, medium, extinction))
-    discrete = jnp.einsum("cij,jc->ic", symmetric, sigma_s)  # row sums = the column sums of σ_t (symmetry)
-    scale = jnp.where(discrete > 0, rescattered / jnp.where(discrete > 0, discrete, 1.0), 1.0)
-    root = jnp.sqrt(sigma_s * scale).T  # (c, N): d^{1/2}
-    # Â = d^{1/2} S d^{1/2} is symmetric with eigenvalues below 1 in modulus (A's column sums are), so I − Â is
-    # positive definite: conjugate gradients, a fixed number of iterations (XLA's CPU LU took 0.3–0.9 s for
-    # three 512² systems, CG 10 ms).
-    hat = root[:, :, None] * symmetric * root[:, None, :]
+    matrix = jnp.moveaxis(jnp.exp(-column[..., None] * extinction) * kernel[..., None], -1, 0)  # (c, N, N)
+    return lambda x: jnp.einsum("cij,cj->ci", matrix, x)
 
-    def propagate(r):
-        # y = Σ_{k≥1} A^k r solves y = A(r + y); with u = d^{1/2}(r + y): (I − Â)u = d^{1/2}r and y = S d^{1/2}u.
-        rhs = root * r.T / (1.0 - g_scaled)
-        u = _conjugate_gradients(hat, rhs)
-        return jnp.einsum("cij,cj->ci", symmetric, root * u).T
 
-    return propagate
+def _convolved_symmetric(voxels, extinction, stencil):
+    """`_dense_symmetric` for a homogeneous box, where S_ij depends on the offset i − j alone: a linear
+    convolution, applied by real FFTs of size (2·grid)³ (zero-padded), so that the tail's cost grows as
+    grid³ log grid, not grid⁶ (a 16³ grid's dense S would be 4096² per channel)."""
+    n = voxels.grid
+    size = 2 * n
+    dtype = extinction.dtype
+    # Index → offset in cells on the periodic (2n) grid: 0..n−1, then −n..−1 (−n never occurs: left out).
+    r = np.concatenate([np.arange(n), np.arange(-n, 0)])
+    offsets = np.stack(np.meshgrid(r, r, r, indexing="ij"), axis=-1)  # (2n, 2n, 2n, 3)
+    keep = np.all(np.abs(offsets) < n, axis=-1) & np.any(offsets != 0, axis=-1)
+    if stencil is not None:
+        keep &= np.sum(offsets ** 2, axis=-1) <= np.max(np.sum(np.asarray(stencil) ** 2, axis=-1))
+    displacement = jnp.asarray(offsets, dtype) * voxels.spacing
+    distance = jnp.sqrt(jnp.sum(displacement * displacement, axis=-1))
+    keep = jnp.asarray(keep)
+    distance_safe = jnp.where(keep, distance, 1.0)
+    kernel = jnp.where(keep, ball_kernel(distance_safe, voxels.radius), 0.0)[..., None] / (4.0 * math.pi) * \
+        jnp.exp(-(voxels.density[0] * distance_safe)[..., None] * extinction)  # (2n, 2n, 2n, c)
+    # The kernel is even in every axis: its spectrum is real.
+    spectrum = jnp.fft.rfftn(jnp.moveaxis(kernel, -1, 0), axes=(-3, -2, -1)).real.astype(dtype)
+
+    def apply(x):
+        field = jnp.pad(x.reshape(x.shape[:1] + (n,) * 3), [(0, 0)] + [(0, n)] * 3)
+        product = jnp.fft.irfftn(jnp.fft.rfftn(field, axes=(-3, -2, -1)) * spectrum, s=(size,) * 3,
+                                 axes=(-3, -2, -1))
+        return product[:, :n, :n, :n].reshape(x.shape).astype(x.dtype)
+
+    return apply
 
 
 def _conjugate_gradients(hat, rhs):
     """(c, N): the solution u of (I − Â)u = rhs by `TAIL_CG_ITERATIONS` of conjugate gradients per channel
-    (Â (c, N, N) symmetric, spectral radius < 1), from u = rhs.
+    (Â symmetric, spectral radius < 1; `hat` applies it to (c, N)), from u = rhs.
 
     CG is scale-invariant (CG(k·rhs) = k·CG(rhs)), so it runs on rhs over its norm (a constant to the
     derivative) and a channel stops where its squared residual falls below the dtype's eps² (the most that
@@ -1147,7 +1195,7 @@ def _conjugate_gradients(hat, rhs):
     floor = float(jnp.finfo(rhs.dtype).eps) ** 2
 
     def product(v):
-        return v - jnp.einsum("cij,cj->ci", hat, v)
+        return v - hat(v)
 
     def step(state, _):
         u, residual, direction, squared = state

@@ -36,7 +36,7 @@ from scatter_jax.multiple._lut import (
     in_scattered,
     voxel_centres,
 )
-from scatter_jax.multiple._source import MultipleSource
+from scatter_jax.multiple._source import MultipleSource, table_grid
 
 
 def mean_box_transmittance(fog, grid: int, directions: int) -> VoxelLUT:
@@ -78,6 +78,6 @@ def build(scene, media, options, sky: SkyAverage | None) -> list:
     """Skylight sources for the bounded fogs that the segmented method serves (none without a sky)."""
     if sky is None:
         return []
-    return [SkylightSource(sky=sky, shadow=mean_box_transmittance(medium, options.grid, options.directions),
+    return [SkylightSource(sky=sky, shadow=mean_box_transmittance(medium, table_grid(options), options.directions),
                            betas=component_betas(medium), cosines=component_cosines(medium), medium_index=index)
             for index, medium in enumerate(media) if medium.is_bounded]

@@ -24,14 +24,16 @@ class MultipleOptions:
     `orders`: the highest order of scattering included (2 = single + one more); 0 picks it from the scene's
     optical thickness and albedo when the scene is loaded (stop when the next order adds less than
     `tolerance` of the radiance so far), and again by a fit or an MCMC run for the range it may visit
-    (`resolve_orders_over`, `fitting.structure`). `grid`: voxels per axis of the segmented method's grid. `neighbours`:
+    (`resolve_orders_over`, `fitting.structure`). `grid`: voxels per axis of the segmented method's grid and of
+    the lut method's voxel table; 0 chooses by the medium (`medium_grid`: 16 for a homogeneous box, whose
+    orders are FFT convolutions, 8 for a grid fog and a lamp's region, whose gathers cost grid⁶). `neighbours`:
     the paper's M, how many voxels (the nearest first) a voxel gathers from; 0 = all of them.
     `directions`: directions of the LUT method's sphere integrals (Hillaire uses 64). `tail`: add the orders
     beyond the highest (segmented method: their isotropic part summed exactly, the rest as the geometric
     series of the last two orders' ratio; false: the orders up to `orders` exactly, as the error report's
     per-order columns).
 
-    Defaults: the segmented method on an 8³ grid gathering from all voxels, orders resolved to a tolerance
+    Defaults: the segmented method on a 16³ grid (a box; 8³ for a grid fog) gathering from all voxels, orders resolved to a tolerance
     of 3%, with the geometric tail. Measured (docs/multiple_scattering.md, benchmarks/results/multiple_error.md,
     multiple_time.json): within 5% relative RMSE of the path tracer for box fog of optical thickness ≤ 4 and
     any albedo, HG g up to 0.8, Cornette–Shanks and Rayleigh phases, directional, point and spot lights,
@@ -40,7 +42,7 @@ class MultipleOptions:
 
     method: str = "segmented"
     orders: int = 0
-    grid: int = 8
+    grid: int = 0
     neighbours: int = 0
     tolerance: float = 0.03
     directions: int = 64
@@ -123,6 +125,28 @@ class SumOfSources(MultipleSource):
 
 # Orders for a bounded medium whose values cannot be looked at (a scene loaded under a trace).
 DEFAULT_TRACED_ORDERS = 4
+
+# Voxels per axis with `grid: 0`: a homogeneous box's segmented grid (its orders are convolutions applied by FFTs
+# of (2·grid)³, its isotropic tail too), and every other grid (a grid fog's and a lamp region's pair gathers,
+# whose cost grows as grid⁶; the lut method's voxel table; the skylight's box transmittance). Against the
+# validation campaign's references (docs/multiple_validation.md) 16³ took the flat and thick boxes from 8.9–63%
+# to 4–28% (the forward-peaked ones toward the light unchanged) at 2–3× the 8³ grid's render time.
+BOX_GRID = 16
+DEFAULT_GRID = 8
+
+
+def medium_grid(options: MultipleOptions, medium) -> int:
+    """Voxels per axis of the segmented method's grid over `medium` (a bounded medium or a lamp's region):
+    `grid` where given, else `BOX_GRID` for a homogeneous box and `DEFAULT_GRID` for the others. Static: it
+    depends on the medium's kind alone, never on its values, so a fit keeps it wherever β, g, ρ go."""
+    if options.grid > 0:
+        return options.grid
+    return DEFAULT_GRID if (medium.is_heterogeneous or medium.confined) else BOX_GRID
+
+
+def table_grid(options: MultipleOptions) -> int:
+    """Voxels per axis of the lut method's voxel table and of the skylight's box transmittance."""
+    return options.grid if options.grid > 0 else DEFAULT_GRID
 
 
 

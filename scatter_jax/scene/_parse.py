@@ -366,12 +366,20 @@ def parse_render_options(s: Section) -> RenderOptions:
                          multiple=multiple)
 
 
+def _grid(s: Section, default: int) -> int:
+    """`render.multiple.grid`: 0 (chosen by the medium, `multiple.medium_grid`) or 2–128 voxels per axis."""
+    grid = s.number("grid", default, lo=0, hi=128, integer=True)
+    if grid == 1:
+        raise s.error("grid", "1 is not a grid: 0 (chosen by the medium) or 2–128 voxels per axis")
+    return grid
+
+
 def _multiple_options(s: Section) -> MultipleOptions:
     defaults = MultipleOptions()
     options = MultipleOptions(
         method=s.choice("method", MULTIPLE_METHODS, defaults.method),
         orders=s.number("orders", defaults.orders, lo=0, hi=32, integer=True),
-        grid=s.number("grid", defaults.grid, lo=2, hi=128, integer=True),
+        grid=_grid(s, defaults.grid),
         neighbours=s.number("neighbours", defaults.neighbours, lo=0, integer=True),
         tolerance=s.number("tolerance", defaults.tolerance, lo=0.0, hi=1.0, lo_open=True),
         directions=s.number("directions", defaults.directions, lo=4, hi=4096, integer=True),
