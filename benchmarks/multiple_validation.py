@@ -77,6 +77,11 @@ DRAWN = 40
 WIDTH, HEIGHT = 32, 24
 SAMPLES = 128
 SUPERSAMPLE = 2
+# Sub-pixel rays per axis of the methods' renders where the reference is Mitsuba's: its box filter averages the
+# whole pixel, the path tracer and the scenes' supersample 2 a 2×2 stratified set, so a box's edge pixels
+# differed by up to 28% at 2 (box16: 8.0% off at 2, 1.7% at 8, the interior within 1% at both). The path-traced
+# references share the scenes' 2×2 rays and are compared at 2.
+MITSUBA_SUPERSAMPLE = 8
 CALL_SPP = 1024
 TARGET_NOISE = 0.01
 STRESS_NOISE = 0.03
@@ -559,6 +564,12 @@ def lut_serves(document):
     return bool(multiple_lut.build(scene, media, scene.options.multiple))
 
 
+def evaluation_supersample(reference):
+    """The methods' supersample against `reference`: `MITSUBA_SUPERSAMPLE` for Mitsuba's (box filter),
+    `SUPERSAMPLE` (the scenes' own 2×2 rays, the path tracer's) for the others."""
+    return MITSUBA_SUPERSAMPLE if str(reference["source"]) == "mitsuba volpath" else SUPERSAMPLE
+
+
 def corrected(error, noise):
     return float(math.sqrt(max(error * error - noise * noise, 0.0)))
 
@@ -586,8 +597,9 @@ def evaluate(scene, reference, only=None, old=None):
                           "pathtrace_vs_mitsuba": corrected(relative_rmse(ref, other), both),
                           "pathtrace_vs_mitsuba_mean": [float(ref[..., c].mean() / other[..., c].mean() - 1)
                                                         for c in range(3)], "error": {}}
+    row["supersample"] = evaluation_supersample(reference)
     for method in methods:
-        image = np.asarray(render_scene(document, method), np.float64)
+        image = np.asarray(render_scene(document, method, supersample=row["supersample"]), np.float64)
         if "mitsuba" in row:
             row["mitsuba"]["error"][method] = corrected(relative_rmse(image, other), float(mitsuba["noise"]))
         raw = relative_rmse(image, ref)
@@ -611,11 +623,13 @@ def time_scene(document):
     doc["render"].update(samples=TIME_SAMPLES, supersample=1)
     times = {}
     for method in ("single", "segmented"):
-        render_scene(doc, method).block_until_ready()
+        # The single-scattering march's time (issue 15's cost is against it), not its closed form's.
+        options = {"closed_form": False} if method == "single" else {}
+        render_scene(doc, method, **options).block_until_ready()
         samples = []
         for _ in range(TIME_REPEATS):
             start = time.perf_counter()
-            render_scene(doc, method).block_until_ready()
+            render_scene(doc, method, **options).block_until_ready()
             samples.append(time.perf_counter() - start)
         times[method] = statistics.median(samples)
     return times
@@ -671,7 +685,8 @@ def report(names=None, fresh=False, only=None, again=()):
                    and str(reference["source"]) != "mitsuba volpath")
         same = (old and old.get("document") == _canonical(scene["document"])
                 and old["reference"] == str(reference["source"])
-                and old["reference_noise"] == float(reference["noise"]) and ("mitsuba" in old) == mitsuba)
+                and old["reference_noise"] == float(reference["noise"]) and ("mitsuba" in old) == mitsuba
+                and old.get("supersample", SUPERSAMPLE) == evaluation_supersample(reference))
         if not (fresh or scene["name"] in again) and same:
             row = old  # evaluated before against this very reference (--fresh renders again)
         else:

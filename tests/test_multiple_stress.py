@@ -84,8 +84,8 @@ def test_operator_scatters_no_more_than_the_medium():
 
 
 def test_escape_probability_converges():
-    """The voxels' escape probabilities (2³ points × 96 directions) within 2.5% of 4³ × 512 (measured: 1.8%
-    at most, in blue's corner voxels)."""
+    """The voxels' escape probabilities (2³ points × 96 mirrored directions) within 2.5% of 4³ × 512 (the
+    same construction, finer); and the octant mirrored into the box equals every voxel's own evaluation."""
     scene, _ = _load(haze_doc())
     medium = scene.media[0].prepare()
     ((beta, absorption, _),) = medium.components()
@@ -93,9 +93,16 @@ def test_escape_probability_converges():
     coarse = np.asarray(ms.escape_probability(voxels, medium, beta + absorption))
     with pytest.MonkeyPatch.context() as patch:
         patch.setattr(ms, "ESCAPE_NODES", 4)
-        patch.setattr(ms, "ESCAPE_DIRECTIONS", 512)
+        patch.setattr(ms, "ESCAPE_POLAR_NODES", 8)
+        patch.setattr(ms, "ESCAPE_AZIMUTHS", 8)
         fine = np.asarray(ms.escape_probability(voxels, medium, beta + absorption))
     np.testing.assert_allclose(coarse, fine, rtol=0.025)
+    for grid in (7, 8):  # an odd grid's middle layer maps to itself
+        voxels = ms._Voxels(medium, grid)
+        octant = np.asarray(ms.escape_probability(voxels, medium, beta + absorption))
+        voxels.heterogeneous = True  # every voxel evaluated (its densities all equal: the same columns)
+        every = np.asarray(ms.escape_probability(voxels, medium, beta + absorption))
+        np.testing.assert_allclose(octant, every, rtol=2e-6)
 
 
 def test_warns_outside_the_validated_range():

@@ -39,9 +39,10 @@ from ._segmented import CACHED_PAIR_TERMS as CACHED_PAIR_TERMS
 from ._segmented import COLUMN_POINTS as COLUMN_POINTS
 from ._segmented import CUBE_NODES as CUBE_NODES
 from ._segmented import DENSE_TAIL_VOXELS as DENSE_TAIL_VOXELS
+from ._segmented import ESCAPE_AZIMUTHS as ESCAPE_AZIMUTHS
 from ._segmented import ESCAPE_COLUMN_POINTS as ESCAPE_COLUMN_POINTS
-from ._segmented import ESCAPE_DIRECTIONS as ESCAPE_DIRECTIONS
 from ._segmented import ESCAPE_NODES as ESCAPE_NODES
+from ._segmented import ESCAPE_POLAR_NODES as ESCAPE_POLAR_NODES
 from ._segmented import GATHER_PAIRS as GATHER_PAIRS
 from ._segmented import MAX_FORWARD_FRACTION as MAX_FORWARD_FRACTION
 from ._segmented import MAX_MEAN_COSINE as MAX_MEAN_COSINE

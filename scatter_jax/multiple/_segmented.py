@@ -137,12 +137,14 @@ TABLE_READS_PER_RAY = 32
 # ratio is also capped by the operator's own bound (`_geometric_tail`), which is below this in any finite box.
 MAX_TAIL_RATIO = 0.98
 # The escape probability of each voxel (`escape_probability`), which makes the gather conserve energy
-# (`_energy_conserving`): Gauss–Legendre points per axis over the voxel, directions of a Fibonacci sphere, and
-# points on each exit segment that average a grid fog's voxel densities. Against 4³ points × 512 directions
-# the 2³ × 96 differ by 1.8% at most, < 0.5% in the mean (the 300 × 100 × 100 m haze of
-# tests/test_multiple_stress.py).
+# (`_energy_conserving`): Gauss–Legendre points per axis over the voxel; directions per octant, Gauss–Legendre
+# nodes in z × azimuths (mirrored into all 8 octants: 96); points on each exit segment that average a grid fog's
+# voxel densities. Against 3³ points × 2048 Fibonacci directions, on the 300 × 100 × 100 m haze of
+# tests/test_multiple_stress.py: 1.7% at most, 0.07% in the mean (a 96-point Fibonacci sphere, not closed under
+# the mirrors: 1.5%, 0.18%; 12 Fibonacci points per octant, mirrored: 8.9%, 2.2%).
 ESCAPE_NODES = 2
-ESCAPE_DIRECTIONS = 96
+ESCAPE_POLAR_NODES = 3
+ESCAPE_AZIMUTHS = 4
 ESCAPE_COLUMN_POINTS = 8
 # The most voxels of a grid fog for which the orders beyond the last are summed exactly in their isotropic part
 # (a dense (N × N) operator per channel, `_isotropic_tail`); above it (grids finer than 10³) the geometric tail
@@ -1037,24 +1039,48 @@ def _geometric_tail(last, previous, sigma_s, bound):
     return last * (ratio / (1.0 - ratio))
 
 
+def _mirrored_directions(polar, azimuths):
+    """Unit directions (D, 3) and their quadrature weights (D,), summing to 1, closed under the mirrors of the
+    three axes: over the positive octant `polar` Gauss–Legendre nodes in z × `azimuths` midpoints in azimuth,
+    and their 8 sign images (D = 8 · polar · azimuths); no component exactly 0. Closed under the mirrors, the
+    escape probabilities of a box's mirrored voxels are equal, so one octant of them serves all
+    (`escape_probability`)."""
+    x, w = np.polynomial.legendre.leggauss(polar)
+    z = 0.5 * (x + 1.0)
+    phi = (np.arange(azimuths) + 0.5) / azimuths * 0.5 * math.pi
+    z, phi = np.meshgrid(z, phi, indexing="ij")
+    r = np.sqrt(1.0 - z * z)
+    octant = np.stack([r * np.cos(phi), r * np.sin(phi), z], axis=-1).reshape(-1, 3)
+    weights = np.repeat(w, azimuths)
+    signs = np.stack(np.meshgrid(*[[1.0, -1.0]] * 3, indexing="ij"), axis=-1).reshape(-1, 3)
+    directions = (signs[:, None, :] * octant[None, :, :]).reshape(-1, 3)
+    weights = np.tile(weights, 8)
+    return directions, weights / np.sum(weights)
+
+
 def escape_probability(voxels, medium, extinction):
     r"""(N, c): the probability that light emitted isotropically and uniformly over voxel i leaves the medium's
     box uncollided, $\frac{1}{4\pi}\int d\Omega\,\langle e^{-\tau(\mathbf x, \boldsymbol\omega)}\rangle_{\mathbf x
     \in i}$, τ the column of `extinction` (m⁻¹ per unit density: the δ-M scaled one) from x to the box's face
-    along ω: `ESCAPE_NODES`³ Gauss points × `ESCAPE_DIRECTIONS` directions; a grid fog's column averages the
+    along ω: `ESCAPE_NODES`³ Gauss points × the directions of `_mirrored_directions`; a grid fog's column averages the
     voxel densities at `ESCAPE_COLUMN_POINTS` points on the segment (nearest voxel, as `_Voxels.columns`)."""
     dtype = voxels.spacing.dtype
     x, w = np.polynomial.legendre.leggauss(ESCAPE_NODES)
     sub = np.stack(np.meshgrid(x, x, x, indexing="ij"), axis=-1).reshape(-1, 3) * 0.5
     sub_w = np.prod(np.stack(np.meshgrid(w, w, w, indexing="ij"), axis=-1).reshape(-1, 3) * 0.5, axis=-1)
-    i = np.arange(ESCAPE_DIRECTIONS) + 0.5
-    z = 1.0 - 2.0 * i / ESCAPE_DIRECTIONS
-    r = np.sqrt(1.0 - z * z)
-    phi = math.pi * (1.0 + math.sqrt(5.0)) * i
-    directions = np.stack([r * np.cos(phi), r * np.sin(phi), z], axis=-1)  # no component exactly 0
+    directions, direction_weights = _mirrored_directions(ESCAPE_POLAR_NODES, ESCAPE_AZIMUTHS)
     inverse = jnp.asarray(1.0 / directions, dtype)  # (D, 3)
     directions = jnp.asarray(directions, dtype)
-    points = voxels.centres[:, None, :] + jnp.asarray(sub, dtype) * voxels.spacing  # (N, Q, 3)
+    centres = voxels.centres
+    if not voxels.heterogeneous:
+        # A homogeneous box and the directions are symmetric under the mirrors of its axes: one octant of
+        # voxels (the middle layer of an odd grid included) is evaluated and mirrored, 8× less work, the same
+        # numbers.
+        n = voxels.grid
+        half = (n + 1) // 2
+        octant = np.stack(np.meshgrid(*[np.arange(half)] * 3, indexing="ij"), axis=-1).reshape(-1, 3)
+        centres = centres[voxels.flat(octant)]
+    points = centres[:, None, :] + jnp.asarray(sub, dtype) * voxels.spacing  # (N, Q, 3)
     t_a = (medium.box_min - points[:, :, None, :]) * inverse
     t_b = (medium.box_max - points[:, :, None, :]) * inverse
     t_exit = jnp.maximum(jnp.min(jnp.maximum(t_a, t_b), axis=-1), 0.0)  # (N, Q, D)
@@ -1071,8 +1097,14 @@ def escape_probability(voxels, medium, extinction):
         column = jax.lax.map(mean_density, (points, t_exit)) * t_exit
     else:
         column = voxels.density[0] * t_exit
-    uncollided = jnp.mean(jnp.exp(-column[..., None] * extinction), axis=2)  # (N, Q, c)
-    return jnp.einsum("nqc,q->nc", uncollided, jnp.asarray(sub_w, dtype))
+    uncollided = jnp.einsum("nqdc,d->nqc", jnp.exp(-column[..., None] * extinction),
+                            jnp.asarray(direction_weights, dtype))  # (N, Q, c)
+    probability = jnp.einsum("nqc,q->nc", uncollided, jnp.asarray(sub_w, dtype))
+    if voxels.heterogeneous:
+        return probability
+    folded = np.minimum(np.arange(n), n - 1 - np.arange(n))  # each index's mirror image in the octant
+    i, j, k = (folded[voxels.index[:, axis]] for axis in range(3))
+    return probability[(i * half + j) * half + k]
 
 
 def _isotropic_tail(voxels, medium, scaled_beta, absorption, chi_k, stencil):
