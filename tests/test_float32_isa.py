@@ -4,7 +4,8 @@ XLA compiles for the CPU it runs on, and different vector widths and fused multi
 differently: a float32 test that passes on one machine by luck of rounding fails on another (the HG peak at
 g = 0.999 was off by 15.5% on AMD EPYC and within 1e-4 on Intel Xeon). `--xla_cpu_max_isa` reproduces those
 differences on this machine, so each float32 tolerance is checked against every code path a CI machine may
-take. All four runs here (the machine's own ISA and three restricted ones) compile at XLA's default backend
+take (the AVX2 cap is skipped on a CPU whose own ISA is AVX2 and nothing wider: there it is the native
+run). The runs here (the machine's own ISA and three restricted ones) compile at XLA's default backend
 optimisation level, as users' renders do; the rest of the suite compiles at level 0 (conftest.py), and a
 run that includes this file leaves the selection (helpers.FLOAT32_SELECTION) out of its own level-0 pass:
 pytest reports them as deselected, and the native run here is the same check at the users' level.
@@ -30,8 +31,30 @@ def _flags(isa):
     return " ".join(kept + ([f"--xla_cpu_max_isa={isa}"] if isa else []))
 
 
+def _cpu_flags() -> set:
+    """The CPU's feature flags (Linux's /proc/cpuinfo; empty elsewhere)."""
+    try:
+        text = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return set()
+    for line in text.splitlines():
+        if line.startswith("flags"):
+            return set(line.split(":", 1)[1].split())
+    return set()
+
+
+def _native_is_avx2() -> bool:
+    """Whether this CPU's own ISA is AVX2 with FMA and nothing wider (no AVX-512), so that capping XLA at AVX2
+    changes nothing: on the 2-core AMD EPYC the native and AVX2 renders of the box fog (single, multiple)
+    and of the default sky were bitwise the same, and AVX's differed."""
+    flags = _cpu_flags()
+    return {"avx2", "fma"} <= flags and not any(f.startswith("avx512") for f in flags)
+
+
 @pytest.mark.parametrize("isa", [None, "SSE4_2", "AVX", "AVX2"], ids=["native", "SSE4_2", "AVX", "AVX2"])
 def test_float32_tolerances_hold_under_restricted_isa(isa):
+    if isa == "AVX2" and _native_is_avx2():
+        pytest.skip("this CPU's own ISA is AVX2 (no AVX-512): the native run is the AVX2 run")
     # The float64 references of test_float32_matches_float64 are shared by the four reruns (see there), in
     # the run's scratch folder (conftest.py: shared by the workers, removed at exit).
     references = Path(os.environ["SCATTER_JAX_TEST_SCRATCH"]) / "float64_references"
