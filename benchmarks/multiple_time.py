@@ -7,7 +7,8 @@ and from inside (camera at (0, −30, 5): every view ray then takes the near-cam
 box lit by a point light. float32. Each configuration is rendered once to compile, then
 `REPEATS` times interleaved with the others; the medians of the wall-clock time and of the process CPU time
 are reported (the machine is a loaded, shared 2-core Xeon: the CPU time is the steadier of the two). Also the
-time that order selection saves: the default (orders resolved from the scene) against a fixed 16 orders, and
+time that order selection saves (single scattering is marched, `closed_form: false`, as the bound
+asks; the closed form's time is reported beside it): the default (orders resolved from the scene) against a fixed 16 orders, and
 a thin fog (τ = 0.01, orders resolved to 1), where nothing is built, against 4 forced orders.
 
 Usage: `python benchmarks/multiple_time.py` → benchmarks/results/multiple_time.json
@@ -65,15 +66,19 @@ def main():
         inside = sj.load_scene(document(width, height, camera=INSIDE), dtype=jnp.float32)
         point = sj.load_scene(document(width, height, lights=[POINT]), dtype=jnp.float32)
         thin = sj.load_scene(document(width, height, tau=0.01), dtype=jnp.float32)
+        # Single scattering marched (`closed_form: false`): the bound is against the march; the closed
+        # form of a homogeneous box under a directional light is timed beside it.
+        march = {"scattering": "single", "closed_form": False}
         configurations = {
-            "directional single": (directional, {"scattering": "single"}),
+            "directional single": (directional, march),
+            "directional single, closed form": (directional, {"scattering": "single"}),
             "directional multiple": (directional, {}),
             "directional multiple, 16 orders": (directional, {"multiple": {"orders": 16}}),
-            "inside single": (inside, {"scattering": "single"}),
+            "inside single": (inside, march),
             "inside multiple": (inside, {}),
-            "point single": (point, {"scattering": "single"}),
+            "point single": (point, march),
             "point multiple": (point, {}),
-            "thin single": (thin, {"scattering": "single"}),
+            "thin single": (thin, march),
             "thin multiple (nothing built)": (thin, {}),
             "thin multiple, 4 orders": (thin, {"multiple": {"orders": 4}}),
         }

@@ -11,8 +11,8 @@ $$S_{v+1}(\mathbf x, \boldsymbol\omega) = \int dV_y\; p(\boldsymbol\omega\cdot\b
   \frac{T(\mathbf x, \mathbf y)\,J_v(\mathbf y, \boldsymbol\omega_{yx})}{|\mathbf x - \mathbf y|^2},
   \qquad \boldsymbol\omega_{yx} = \frac{\mathbf x - \mathbf y}{|\mathbf x - \mathbf y|}.$$
 
-**Voxels.** The paper's segments of averaged density become `grid`³ voxels (cell-centred over the medium's box),
-each of volume V and averaged density. Voxel j acts on voxel i as a source of volume V (the paper's Eq. 7–8:
+**Voxels.** The paper's segments of averaged density become `grid`³ voxels (cell-centred over the medium's box;
+`multiple.medium_grid`: 16³ for a homogeneous box, 8³ for a grid fog and a lamp's region by default), each of volume V and averaged density. Voxel j acts on voxel i as a source of volume V (the paper's Eq. 7–8:
 order v gathers order v − 1 from its neighbours through the phase function and the transmittance between them,
 $T_{ij} = \exp(-\sigma_t\Delta x)$ with the minus sign that Eq. 8 drops). The kernel's size is the exact
 integral of $1/|\mathbf x_i - \mathbf y|^2$ over a ball of the voxel's volume (radius $a = (3V/4\pi)^{1/3}$),
