@@ -859,7 +859,8 @@ def write_docs(summary):
     timed = [r for r in rows if "cost_ratio" in r]
     if timed:
         lines += ["", f"Cost (`--time`), segmented / single at {TIME_WIDTH}×{TIME_HEIGHT}, {TIME_SAMPLES} samples, "
-                  f"supersample 1, median of {TIME_REPEATS} after a warm-up, on the loaded machine: "
+                  f"supersample 1, median of {TIME_REPEATS} after a warm-up, single scattering marched (its closed "
+                  f"form off), the scenes timed one after another with nothing else running: "
                   + "; ".join(f"{r['name']} {r['cost_ratio']:.2f}× ({r['time_s']['single']:.2f} s → "
                               f"{r['time_s']['segmented']:.2f} s)" for r in timed)
                   + f"; median {np.median([r['cost_ratio'] for r in timed]):.2f}× over {len(timed)} scenes."]

@@ -130,7 +130,8 @@ DEFAULT_TRACED_ORDERS = 4
 # of (2·grid)³, its isotropic tail too), and every other grid (a grid fog's and a lamp region's pair gathers,
 # whose cost grows as grid⁶; the lut method's voxel table; the skylight's box transmittance). Against the
 # validation campaign's references (docs/multiple_validation.md) 16³ took the flat and thick boxes from 8.9–63%
-# to 4–28% (the forward-peaked ones toward the light unchanged) at 2–3× the 8³ grid's render time.
+# to 3–28% (the forward-peaked ones toward the light unchanged; 12³ and 10³ kept much less of it), at a cost:
+# a directional box's 320×180 frame 3.4–4.7× the single-scattering march's time, against 1.4–1.6× on 8³.
 BOX_GRID = 16
 DEFAULT_GRID = 8
 
