@@ -106,7 +106,7 @@ def test_escape_probability_converges():
 
 
 def test_warns_outside_the_validated_range():
-    """Loading warns once per medium beyond voxels of τ 1 or g 0.85, naming τ, albedo and g and the grid; the
+    """Loading warns once per medium beyond voxels of τ 1 or g 0.78, naming τ, albedo and g and the grid; the
     validated test box does not, nor the haze on the box's default 16³ grid (its voxels of τ 0.56)."""
     coarse = haze_doc()
     coarse["render"]["multiple"] = {"grid": 8}
@@ -118,8 +118,11 @@ def test_warns_outside_the_validated_range():
     forward["media"][0]["phase"] = {"kind": "hg", "g": 0.95}
     _, messages = _load(forward)
     assert len(messages) == 1 and "g 0.95" in messages[0], messages
+    forward["media"][0]["phase"] = {"kind": "hg", "g": 0.8}
+    _, messages = _load(forward)
+    assert len(messages) == 1 and "g 0.80" in messages[0], messages
     validated = haze_doc(beta=(0.01, 0.01, 0.01))
-    validated["media"][0]["phase"] = {"kind": "hg", "g": 0.8}
+    validated["media"][0]["phase"] = {"kind": "hg", "g": 0.77}
     assert _load(validated)[1] == []
     single = haze_doc()
     single["render"]["scattering"] = "single"

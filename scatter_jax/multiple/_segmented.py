@@ -183,12 +183,13 @@ REGION_SUBVOXEL = 4
 REGION_READS_PER_RAY = 64
 
 
-# Where the method is known to lose accuracy (docs/multiple_scattering.md: within 5% of the path tracer for
-# box τ ≤ 4, HG g ≤ 0.8 on the default grid; τ = 10, voxels of 1.25 mean free paths, 4–15% off; HG 0.9 well
-# beyond): voxels optically thicker than this (the δ-M scaled extinction of the densest voxel's largest
-# side, the largest channel), and phases of mean cosine above this. Beyond either, loading the scene warns.
+# Where the method is known to lose accuracy: voxels optically thicker than this (the δ-M scaled extinction of
+# the densest voxel's largest side, the largest channel; τ = 10 on 8³, voxels of 1.25 mean free paths, was
+# 4–15% off), and phases of mean cosine above this. Beyond either, loading the scene warns. The validation
+# campaign (docs/multiple_validation.md, 16³ box grid): every box of mean cosine ≤ 0.77 within 4.9%, and above
+# it toward the light HG 0.8 15.5%, HG 0.9 15.5%, Cornette–Shanks 0.83 (mean cosine 0.87) 10–28%.
 MAX_VOXEL_OPTICAL_THICKNESS = 1.0
-MAX_MEAN_COSINE = 0.85
+MAX_MEAN_COSINE = 0.78
 
 
 def range_warnings(media, options) -> list:
