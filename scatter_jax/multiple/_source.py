@@ -34,10 +34,11 @@ class MultipleOptions:
     per-order columns).
 
     Defaults: the segmented method on a 16³ grid (a box; 8³ for a grid fog) gathering from all voxels, orders resolved to a tolerance
-    of 3%, with the geometric tail. Measured (docs/multiple_scattering.md, benchmarks/results/multiple_error.md,
-    multiple_time.json): within 5% relative RMSE of the path tracer for box fog of optical thickness ≤ 4 and
-    any albedo, HG g up to 0.8, Cornette–Shanks and Rayleigh phases, directional, point and spot lights,
-    camera inside or outside (τ = 10 is worse, the 8³ voxels being over a mean free path wide).
+    of 3%, with the geometric tail. Measured on the validation campaign's 32 drawn scenes
+    (docs/multiple_validation.md): median 2.0%, 90th percentile 7.7%, worst 28% relative RMSE against the path
+    tracer, Mitsuba and DISORT; the forward-peaked boxes seen toward the light (HG ≥ 0.8: 15.5%) and thick flat
+    slabs (box08, τ 18 across its long sides: 28%) are the failures, and loading warns beyond the range
+    (`multiple_segmented.range_warnings`).
     """
 
     method: str = "segmented"
