@@ -237,8 +237,9 @@ def _range_message(medium, grid) -> str:
             f"across its sides, the largest channel, albedo {albedo:.3g}, g {round(g, 2) + 0.0:.2f}; voxels of δ-M "
             f"scaled τ {voxel:.3g} on the {grid}³ grid): "
             f"validated for voxels of τ ≤ {MAX_VOXEL_OPTICAL_THICKNESS:g} and g ≤ {MAX_MEAN_COSINE:g}, beyond "
-            f"them expect errors well above 5% (docs/multiple_scattering.md); a finer render.multiple.grid "
-            f"thins the voxels")
+            f"them expect errors well above 5% (docs/multiple_scattering.md)"
+            + ("; a finer render.multiple.grid thins the voxels" if voxel > MAX_VOXEL_OPTICAL_THICKNESS else
+               "; a finer grid does not help a forward peak"))
 
 
 def serves_region(medium, light) -> bool:
