@@ -898,8 +898,10 @@ def build_medium(index, medium, media, scene, options, orders, lights=None) -> S
         gather = _convolution_operator(voxels, sigma_s, sigma_t, extinction, p_k, chi_k, stencil)
     albedo = scaled_beta / jnp.where(extinction > 0, extinction, 1.0)
     gather, rescattered = _energy_conserving(gather, albedo * (1.0 - escape_probability(voxels, medium, extinction)))
-    dense_tail = options.tail and (not voxels.heterogeneous or voxels.centres.shape[0] <= DENSE_TAIL_VOXELS)
-    if dense_tail:
+    # The isotropic tail summed exactly (`_isotropic_tail`): by FFTs in a homogeneous box, densely in a grid fog
+    # of up to `DENSE_TAIL_VOXELS`.
+    exact_tail = options.tail and (not voxels.heterogeneous or voxels.centres.shape[0] <= DENSE_TAIL_VOXELS)
+    if exact_tail:
         propagate = _isotropic_tail(voxels, medium, scaled_beta, absorption, chi_k, stencil)
     cells = VIEW_UPSAMPLING * grid
     fine = _fine_centres(medium, cells)
@@ -920,7 +922,7 @@ def build_medium(index, medium, media, scene, options, orders, lights=None) -> S
             total = total + s
         if options.tail and previous is not None:
             tail = _geometric_tail(s, previous, sigma_s, jnp.max(rescattered, axis=0))
-            if dense_tail:
+            if exact_tail:
                 # The isotropic part of the orders beyond the last summed exactly (`_isotropic_tail`), from one
                 # more order: the geometric tail assumes the last order's shape, which in a thick box is still
                 # far from the slowest mode (the light has not yet reached the middle).
