@@ -152,6 +152,73 @@ def test_direction_products_of_far_voxels_tend_to_the_centre_direction():
         assert low < np.max(np.abs(products - np.outer(b, b))) < high
 
 
+def _six_dimensional_kernel(offset, spacing, sigma, nodes=8):
+    """(1/V)∫∫ e^{−σr}/r² B_kB_k'(û) over two voxels at `offset` (cells): Gauss–Legendre in all six coordinates
+    (smooth where the voxels do not touch); (K, K)."""
+    x, w = np.polynomial.legendre.leggauss(nodes)
+    grid = np.stack(np.meshgrid(x, x, x, indexing="ij"), axis=-1).reshape(-1, 3) * 0.5
+    weight = np.prod(np.stack(np.meshgrid(w, w, w, indexing="ij"), axis=-1).reshape(-1, 3) * 0.5, axis=-1)
+    u = ((np.asarray(offset, float) + grid[:, None, :] - grid[None, :, :]) * spacing).reshape(-1, 3)
+    pair_weight = (weight[:, None] * weight[None, :]).reshape(-1)
+    r = np.linalg.norm(u, axis=-1)
+    basis = np.asarray(ms.angular_basis(jnp.asarray(u / r[:, None])))
+    f = pair_weight * np.exp(-sigma * r) / r ** 2 * np.prod(spacing)
+    return np.einsum("p,pk,pm->km", f, basis, basis)
+
+
+def test_near_field_kernels_match_a_six_dimensional_quadrature():
+    """The exact near kernels (`near_field_kernels`, the receiver averaged over its voxel like the source) of
+    flat 3:3:1 voxels, against a six-dimensional Gauss–Legendre quadrature written here, on offsets whose voxels
+    do not touch (there that quadrature converges): within 0.15% of the kernel's size, every product."""
+    spacing = np.array([6.0, 6.0, 2.0])
+    sigma = 0.15
+    kernels = np.asarray(ms.near_field_kernels(jnp.asarray(spacing), jnp.asarray([sigma])))[..., 0]
+    offsets = [tuple(o) for o in ms._near_field_offsets()]
+    for offset in ((0, 0, 2), (0, 2, 3), (2, 1, 0), (3, 3, 3), (1, 0, 3)):
+        reference = _six_dimensional_kernel(offset, spacing, sigma, nodes=10)
+        exact = kernels[offsets.index(offset)]
+        assert np.max(np.abs(exact - reference)) < 1.5e-3 * reference[0, 0], offset
+
+
+def test_near_field_kernels_sum_to_the_infinite_medium():
+    """Σ over every offset of a voxel's kernels is ∫ e^{−σr}/r² dV = 4π/σ in an unbounded medium (each point
+    of the receiver sees all of space): the exact near kernels (the voxel's own among them, where the ball
+    kernel is 38% too large) plus the far ones by the centre distance, cubic and 4:4:1 voxels, σh = 1.5."""
+    for spacing in (np.array([2.0, 2.0, 2.0]), np.array([4.0, 4.0, 1.0])):
+        sigma = 1.5 / spacing.max()
+        near = np.asarray(ms.near_field_kernels(jnp.asarray(spacing), jnp.asarray([sigma])))[:, 0, 0, 0]
+        octant = ms._near_field_offsets()
+        multiplicity = 2.0 ** np.sum(octant > 0, axis=-1)  # the mirrored offsets
+        total = float(np.sum(near * multiplicity))
+        r = np.arange(-40, 41)
+        offsets = np.stack(np.meshgrid(r, r, r, indexing="ij"), axis=-1).reshape(-1, 3)
+        far = offsets[np.any(np.abs(offsets) > ms.NEAR_FIELD_CELLS, axis=-1)]
+        d = np.linalg.norm(far * spacing, axis=-1)
+        total += float(np.sum(np.prod(spacing) * np.exp(-sigma * d) / d ** 2))
+        assert total == pytest.approx(4.0 * np.pi / sigma, rel=2e-3), spacing
+
+
+def test_unscaled_operator_scatters_what_the_escape_probability_says():
+    """Energy without the energy-conserving scale: the unscaled operator's row sums (the fraction of each
+    voxel's isotropic emission scattered again) equal ϖ(1 − P_esc) of `escape_probability` (the box's
+    escape by ray marching, other code) in a flat 3:3:1 box on 12³: mean within 0.5%, every voxel within 3%.
+    (With the ball kernels this box's operator scattered 1.2× the light, and the scale darkened it.)"""
+    doc = box_doc(0.03, 0.006, {"kind": "hg", "g": 0.0})
+    doc["media"][0].update(min=[-60, -60, -20], max=[60, 60, 20])
+    medium = scatter_jax.load_scene(doc, dtype=jnp.float64).media[0].prepare()
+    voxels = ms._Voxels(medium, 12)
+    ((b, a, phase),) = medium.components()
+    p_k, chi_k, _ = ms.delta_m_phase(phase, jnp.float64)
+    sigma_s = voxels.density[:, None] * b
+    sigma_t = voxels.density[:, None] * (b + a)
+    gather = ms._convolution_operator(voxels, sigma_s, sigma_t, b + a, p_k, chi_k, None)
+    uniform = jnp.zeros((12 ** 3, 16, 3), jnp.float64).at[:, 0, :].set(1.0)
+    scattered = np.asarray(gather(uniform)[:, 0, 0])
+    expected = np.asarray((b / (b + a))[0] * (1.0 - ms.escape_probability(voxels, medium, b + a)[:, 0]))
+    assert np.mean(scattered) == pytest.approx(np.mean(expected), rel=5e-3)
+    np.testing.assert_allclose(scattered, expected, rtol=0.03)
+
+
 def _operator_inputs(grid, beta=0.03, absorption=0.005, g=0.6):
     scene = scatter_jax.load_scene(box_doc(beta, absorption, {"kind": "hg", "g": g}), dtype=jnp.float64)
     medium = scene.media[0]

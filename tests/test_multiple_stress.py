@@ -54,7 +54,8 @@ def test_albedo_one_coloured_haze_does_not_run_away():
 
 def test_operator_scatters_no_more_than_the_medium():
     """The gather's isotropic column sums are the medium's ϖ(1 − P_esc) < 1 and the orders' ratio stays
-    below that bound (unscaled: 1.076 at the central voxels in blue, ratio → 0.94; the medium's → 0.75)."""
+    below that bound (with the ball kernels, unscaled: 1.076 at the central voxels in blue, ratio → 0.94; the
+    medium's → 0.75)."""
     scene, _ = _load(haze_doc())
     medium = scene.media[0].prepare()
     ((beta, absorption, phase),) = medium.components()
@@ -68,7 +69,12 @@ def test_operator_scatters_no_more_than_the_medium():
     assert np.all((escape > 0.1) & (escape < 1.0))
     conserving, rescattered = ms._energy_conserving(gather, jnp.asarray(1.0 - escape))
     isotropic = jnp.zeros((voxels.centres.shape[0], (ms.SH_DEGREE + 1) ** 2, 3)).at[:, 0, :].set(1.0)
-    assert float(jnp.max(gather(isotropic)[:, 0, :])) > 1.0  # the unscaled operator's gain (the cause)
+    # Unscaled, the operator with the exact near kernels (`near_field_kernels`) already scatters what the medium
+    # does, 300 × 100 × 100 m voxels of 37.5 × 12.5 × 12.5 m and all (with the ball kernels: 1.15–1.40×, a
+    # gain of 1.076 at the central voxels): the scale is a few per cent.
+    unscaled = np.asarray(gather(isotropic)[:, 0, :])
+    assert np.max(unscaled) < 1.0
+    np.testing.assert_allclose(unscaled, 1.0 - escape, rtol=0.05)
     # The light one voxel emits, gathered by all (a column sum): a corner, a face and a central voxel.
     for j in (0, 3 * 64 + 3 * 8, 3 * 64 + 3 * 8 + 3):
         gathered = conserving(jnp.zeros_like(isotropic).at[j, 0, :].set(1.0))[:, 0, :]
@@ -131,7 +137,8 @@ def test_warns_outside_the_validated_range():
 
 def test_isotropic_tail_by_ffts_equals_the_dense_operator():
     """A homogeneous box applies the isotropic tail's operator by FFTs (any grid); it equals the dense
-    (N × N) pair sum a grid fog uses, with all voxels and with a stencil, in float64."""
+    (N × N) pair sum a grid fog uses (with its own kernels on the diagonal), with all voxels and with a
+    stencil, in float64."""
     medium = scatter_jax.load_scene(haze_doc(), dtype=jnp.float64).media[0].prepare()
     ((beta, absorption, phase),) = medium.components()
     _, chi_k, forward = ms.delta_m_phase(phase, beta.dtype)
@@ -140,10 +147,14 @@ def test_isotropic_tail_by_ffts_equals_the_dense_operator():
     voxels = ms._Voxels(medium, 6)
     for neighbours in (0, 40):
         stencil = ms._stencil(6, neighbours)
-        dense = np.asarray(ms._dense_symmetric(voxels, extinction, stencil)(x))
-        convolved = np.asarray(ms._convolved_symmetric(voxels, extinction, stencil)(x))
-        assert dense.dtype == np.float64
-        np.testing.assert_allclose(convolved, dense, rtol=1e-12, atol=1e-14 * np.max(np.abs(dense)))
+        for c in range(3):  # the dense operator's near kernels take one extinction: one channel at a time
+            sigma_t = voxels.density[:, None] * extinction[None, c:c + 1]
+            own = np.asarray(ms._own_kernel(voxels, sigma_t, sigma_t[0, 0])[:, 0, 0, :].T) / (4.0 * np.pi)
+            dense = np.asarray(ms._dense_symmetric(voxels, extinction[c:c + 1], stencil, sigma_t[0, 0])(x[c:c + 1]))
+            dense = dense + own * np.asarray(x[c:c + 1])
+            convolved = np.asarray(ms._convolved_symmetric(voxels, extinction[c:c + 1], stencil)(x[c:c + 1]))
+            assert dense.dtype == np.float64
+            np.testing.assert_allclose(convolved, dense, rtol=1e-12, atol=1e-14 * np.max(np.abs(dense)))
 
 
 def test_default_grid_is_chosen_by_the_medium_and_named():

@@ -14,13 +14,17 @@ $$S_{v+1}(\mathbf x, \boldsymbol\omega) = \int dV_y\; p(\boldsymbol\omega\cdot\b
 **Voxels.** The paper's segments of averaged density become `grid`³ voxels (cell-centred over the medium's box;
 `multiple.medium_grid`: 16³ for a homogeneous box, 8³ for a grid fog and a lamp's region by default), each of volume V and averaged density. Voxel j acts on voxel i as a source of volume V (the paper's Eq. 7–8:
 order v gathers order v − 1 from its neighbours through the phase function and the transmittance between them,
-$T_{ij} = \exp(-\sigma_t\Delta x)$ with the minus sign that Eq. 8 drops). The kernel's size is the exact
-integral of $1/|\mathbf x_i - \mathbf y|^2$ over a ball of the voxel's volume (radius $a = (3V/4\pi)^{1/3}$),
-$K(d) = 2\pi a + \frac{\pi}{d}(a^2 - d^2)\ln\left|\frac{d + a}{d - a}\right|$ ($\to V/d^2$ far away), and the
-voxel's own ball contributes $\chi_l\,S(1 - e^{-\sigma_t a})/\sigma_t$ per degree (Funk–Hecke). The directions
-in which voxel i sees voxel j are not the centres' alone: a near voxel spans up to ±45°, so its angular terms
-are averaged over the source cube (`direction_products`, 3³ Gauss points weighted by the solid angle; cubes,
-unlike balls, cover every direction once). `neighbours` (the paper's M) limits the gather to the M nearest
+$T_{ij} = \exp(-\sigma_t\Delta x)$ with the minus sign that Eq. 8 drops). Within `NEAR_FIELD_CELLS` cells along
+every axis, the voxel itself included, the kernel is the exact average over both voxels of
+$e^{-\sigma_t r}B_kB_{k'}/r^2$ (`near_field_kernels`: the r² of the volume element cancels the 1/r², so it is a
+smooth integral; in a grid fog at the medium's mean extinction, times the pair's own transmittance over the
+mean's). Farther away the kernel's size is the integral of $1/|\mathbf x_i - \mathbf y|^2$ over a ball of the
+voxel's volume (radius $a = (3V/4\pi)^{1/3}$), $K(d) = 2\pi a + \frac{\pi}{d}(a^2 - d^2)\ln\left|\frac{d + a}{d -
+a}\right|$ ($\to V/d^2$), times $T_{ij}$, and the directions in which voxel i sees voxel j are averaged over the
+source cube (`direction_products`, 2³ Gauss points weighted by the solid angle). The balls were once used on
+every offset: 38% too large for a cube's own kernel and 3× for a flat voxel's neighbour across its thin side,
+they made the operator scatter 1.2× the light in a 3:3:1 box, and the energy-conserving scale below then
+darkened the boxes (7% seen from inside one). `neighbours` (the paper's M) limits the gather to the M nearest
 voxels (0 = all; the default, since in thin fog the far voxels matter as much as the near ones).
 
 **Directions: spherical harmonics of degree 3 in a fixed frame.** Each voxel's $S_v(\boldsymbol\omega)$ is
@@ -60,11 +64,10 @@ to the camera turns across a cell, the harmonics are evaluated with the ray's ow
 (`SegmentedSource.ray_correction`: after the march, for the whole frame, and only where the camera is that
 close).
 
-**Energy conservation and the orders beyond the last.** The gather sees each receiver from its centre and
-each source as a ball; near balls overlap the receiver's own, so in voxels thick or far from cubic the
-discrete operator scattered more light than the medium (1.15–1.40× in an albedo-1 300 × 100 × 100 m haze on
-8³ voxels, a gain of 1.076 at its central voxels) and the sum over orders ran away. So each source voxel's
-column is scaled to scatter the medium's $\varpi'(1 - P_{esc})$ of its emission again, $P_{esc}$ the
+**Energy conservation and the orders beyond the last.** With the ball kernels on every offset the discrete
+operator scattered more light than the medium (1.15–1.40× in an albedo-1 300 × 100 × 100 m haze on 8³ voxels,
+a gain of 1.076 at its central voxels) and the sum over orders ran away; with the exact near kernels its
+column sums are the medium's to a few per cent (a test). Each source voxel's column is still scaled to scatter the medium's $\varpi'(1 - P_{esc})$ of its emission again, $P_{esc}$ the
 voxel-averaged escape probability from the box (`escape_probability`, `_energy_conserving`): the operator's
 column sums are then below 1 and bound its spectral radius. Orders beyond the last computed one are added
 (`render.multiple.tail`) as the geometric series of the last two orders' ratio, capped by that bound
@@ -95,6 +98,7 @@ reads the region's table at `REGION_READS_PER_RAY` points across it.
 
 from __future__ import annotations
 
+import functools
 import math
 
 import jax
@@ -366,6 +370,105 @@ def ball_kernel(distance, radius):
         series = series + 4.0 * power / (4.0 * k * k - 1.0)
         power = power * x2
     return jnp.where(far, math.pi * d_far * series, closed)
+
+
+# The exact voxel-to-voxel kernels (`near_field_kernels`) replace the ball kernel's on the offsets of up to this
+# many cells along every axis (the octant's (n + 1)³, mirrored); directions per offset (a spherical cap around
+# it) and Gauss–Legendre nodes per piece of the radial integral. Measured in the module's tests against a
+# six-dimensional quadrature: within 1e-3 of the kernel at 512 directions (3e-3 at 256) in 3:3:1 voxels.
+NEAR_FIELD_CELLS = 3
+NEAR_FIELD_DIRECTIONS = 512
+NEAR_FIELD_NODES = 4
+
+
+def _near_field_offsets():
+    """The octant of offsets (cells, ≥ 0) whose kernels `near_field_kernels` computes exactly: (O, 3), static."""
+    r = np.arange(NEAR_FIELD_CELLS + 1)
+    return np.stack(np.meshgrid(r, r, r, indexing="ij"), axis=-1).reshape(-1, 3)
+
+
+def _cap_directions(offset, count):
+    """`count` Fibonacci directions (count, 3) on the spherical cap around `offset` (cells) that holds the
+    support of its pair's kernel (the cube of side 2 around it; the whole sphere where that holds the origin),
+    and the solid angle each stands for."""
+    o = np.asarray(offset, np.float64)
+    norm = float(np.linalg.norm(o))
+    cos_cap = -1.0 if norm <= math.sqrt(3.0) else math.sqrt(1.0 - 3.0 / norm ** 2)
+    i = np.arange(count) + 0.5
+    z = 1.0 - (1.0 - cos_cap) * i / count
+    phi = math.pi * (1.0 + math.sqrt(5.0)) * i
+    s = np.sqrt(np.clip(1.0 - z * z, 0.0, None))
+    local = np.stack([s * np.cos(phi), s * np.sin(phi), z], axis=-1)
+    if norm > 0:
+        e3 = o / norm
+        a = np.array([1.0, 0.0, 0.0]) if abs(e3[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+        e1 = np.cross(a, e3)
+        e1 /= np.linalg.norm(e1)
+        local = local @ np.stack([e1, np.cross(e3, e1), e3])
+    return local, 2.0 * math.pi * (1.0 - cos_cap) / count
+
+
+@functools.lru_cache(maxsize=None)
+def _near_field_nodes():
+    r"""Static quadrature of `near_field_kernels` in cell units s (the point u = H s, H = diag(spacing)):
+    directions ν (O, Q, 3) and, along each, radial nodes ρ (O, Q, R) with weights (O, Q, R) that hold the
+    solid angle, the Gauss weight and the overlap $G_o(\rho\boldsymbol\nu) = \prod_a(1 - |\rho\nu_a - o_a|)_+$
+    (the tent product: the density of receiver − source over two unit cubes at offset o). The radial integral
+    is split where a tent bends (ρν_a = o_a), so each piece is a polynomial times the exponential."""
+    x, w = np.polynomial.legendre.leggauss(NEAR_FIELD_NODES)
+    directions, radii, weights = [], [], []
+    for offset in _near_field_offsets():
+        nu, solid_angle = _cap_directions(offset, NEAR_FIELD_DIRECTIONS)
+        o = offset.astype(np.float64)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t1, t2 = (o - 1.0) / nu, (o + 1.0) / nu
+            inside = np.abs(o) < 1.0
+            lo = np.where(nu == 0, np.where(inside, -np.inf, np.inf), np.minimum(t1, t2))
+            hi = np.where(nu == 0, np.where(inside, np.inf, -np.inf), np.maximum(t1, t2))
+            bends = np.where(nu != 0, o / nu, np.nan)
+        start = np.maximum(0.0, lo.max(axis=1))
+        end = np.maximum(hi.min(axis=1), start)
+        bends = np.where((bends > start[:, None]) & (bends < end[:, None]), bends, end[:, None])
+        edges = np.sort(np.concatenate([start[:, None], bends, end[:, None]], axis=1), axis=1)
+        a, b = edges[:, :-1, None], edges[:, 1:, None]
+        rho = (a + 0.5 * (x + 1.0) * (b - a)).reshape(nu.shape[0], -1)
+        weight = (0.5 * w * (b - a)).reshape(nu.shape[0], -1)
+        overlap = np.prod(np.clip(1.0 - np.abs(rho[..., None] * nu[:, None, :] - o), 0.0, None), axis=-1)
+        directions.append(nu)
+        radii.append(rho)
+        weights.append(solid_angle * weight * overlap)
+    return np.stack(directions), np.stack(radii), np.stack(weights)
+
+
+def near_field_kernels(spacing, extinction):
+    r"""The exact kernels of voxel pairs at the offsets o of `_near_field_offsets` (receiver − source, cells):
+    $M_o = \frac{1}{V}\int_{V_i}\!\int_{V_j} \frac{e^{-\sigma_t|\mathbf x - \mathbf y|}}{|\mathbf x - \mathbf y|^2}
+    B_k(\hat{\mathbf u})B_{k'}(\hat{\mathbf u})\,dV_y\,dV_x$, $\mathbf u = \mathbf x - \mathbf y$ (m; (O, K, K, c)),
+    the receiver averaged over its voxel like the source (the voxels hold averages). In cell units s, the
+    point u = Hs, it is $V\int d\boldsymbol\nu\,|H\boldsymbol\nu|^{-2}B_kB_{k'}(H\boldsymbol\nu/|H\boldsymbol\nu|)
+    \int d\rho\,G_o(\rho\boldsymbol\nu)\,e^{-\sigma_t\rho|H\boldsymbol\nu|}$ (`_near_field_nodes`): the r² of the
+    volume element cancels the 1/r², so the voxel's own kernel and its neighbours' are smooth integrals.
+
+    Why: the ball kernel (`ball_kernel`, the receiver at its centre and the source a ball of the voxel's volume)
+    is 38% too large for a cube's own kernel and 9% too small for its face neighbours', and in a flat voxel
+    (the 16³ grid of a 3:3:1 box) the balls of the neighbours across the thin side overlap the receiver:
+    3× too large. Energy conservation (`_energy_conserving`) then scaled every column down, the far transfer
+    with the near, and the boxes came out dark (7% in a 3:3:1 box seen from inside, all of it in order 2)."""
+    directions, radii, weights = _near_field_nodes()
+    dtype = spacing.dtype
+    scaled = jnp.asarray(directions, dtype) * spacing  # Hν (O, Q, 3)
+    length = jnp.sqrt(jnp.sum(scaled * scaled, axis=-1))  # |Hν| (O, Q)
+    basis = angular_basis(scaled / length[..., None])  # (O, Q, K)
+    decay = jnp.exp(-(jnp.asarray(radii, dtype) * length[..., None])[..., None] * extinction)  # (O, Q, R, c)
+    radial = jnp.sum(jnp.asarray(weights, dtype)[..., None] * decay, axis=2) / (length * length)[..., None]
+    volume = jnp.prod(spacing)
+    kernels = volume * jnp.einsum("oqc,oqk,oqm->okmc", radial, basis, basis)
+    # A product odd in an axis along which the offset is 0 integrates to 0 over the mirror-symmetric pair; the
+    # caps' directions are not mirror-symmetric, so the zeros are set, not left to the quadrature.
+    parity = _axis_parities()  # (K, 3)
+    odd = (parity[:, None, :] * parity[None, :, :]) < 0  # (K, K, 3)
+    vanishes = np.any(odd[None] & (_near_field_offsets() == 0)[:, None, None, :], axis=-1)  # (O, K, K)
+    return jnp.where(jnp.asarray(vanishes)[..., None], 0.0, kernels)
 
 
 def direction_products(offset_cells, spacing):
@@ -678,18 +781,40 @@ def _light_order_one(voxels, media, light, p_k, medium, forward_beta):
     return jnp.mean(coefficients, axis=1)
 
 
-def _offset_products(voxels):
-    """`direction_products` on every offset (2·grid − 1)³ of the grid (receiver − source): (…, K, K)."""
+def _offset_tables(voxels, sigma_bar):
+    """For every offset (2·grid − 1)³ of the grid (receiver − source): the normalised direction products
+    (…, K, K) and the kernel's size (…,) (m) that `_pair_terms` multiplies by the pair's own transmittance: the
+    ball kernel's (`direction_products`, `ball_kernel`), and on the near offsets the exact kernel's
+    (`near_field_kernels`) at the medium's mean extinction `sigma_bar` (m⁻¹, a scalar) over its transmittance
+    at the centres' distance, so that a homogeneous medium gets the exact kernel."""
     n = voxels.grid
     r = np.arange(-(n - 1), n)
     offsets = np.stack(np.meshgrid(r, r, r, indexing="ij"), axis=-1)
-    return direction_products(jnp.asarray(offsets, voxels.spacing.dtype), voxels.spacing)
+    dtype = voxels.spacing.dtype
+    products = direction_products(jnp.asarray(offsets, dtype), voxels.spacing)
+    displacement = jnp.asarray(offsets, dtype) * voxels.spacing
+    distance = jnp.sqrt(jnp.sum(displacement * displacement, axis=-1))
+    size = ball_kernel(jnp.where(distance > 0, distance, 1.0), voxels.radius)
+    magnitude = np.abs(offsets)
+    close = np.all(magnitude <= min(NEAR_FIELD_CELLS, n - 1), axis=-1)
+    side = NEAR_FIELD_CELLS + 1
+    rows = ((magnitude[..., 0] * side + magnitude[..., 1]) * side + magnitude[..., 2])[close]
+    exact = near_field_kernels(voxels.spacing, jnp.reshape(sigma_bar, (1,)))[rows, :, :, 0]  # (close, K, K)
+    exact_size = exact[:, 0, 0]
+    signs = np.sign(offsets[close])  # the octant's kernel mirrored: B_kB_k' takes the parities' signs
+    parity = _axis_parities()
+    flip = np.prod(np.where(signs[:, None, :] < 0, parity[None, :, :], 1), axis=-1)  # (close, K)
+    exact_products = exact / exact_size[:, None, None] * (flip[:, :, None] * flip[:, None, :])
+    products = products.at[close].set(exact_products)
+    size = size.at[close].set(exact_size * jnp.exp(sigma_bar * distance[close]))
+    return products, size
 
 
-def _pair_terms(voxels, extinction, sigma_s, products, stencil, receivers):
+def _pair_terms(voxels, extinction, sigma_s, tables, stencil, receivers):
     """For a block of receivers (B,), the gather's geometry toward its sources (all voxels, or the stencil's):
-    `(sources (B, S) or None, direction products (B, S, K, K), weights σ_s(j) T_ij K(r_ij) (B, S, c))`; the
-    receiver itself gets weight 0."""
+    `(sources (B, S) or None, direction products (B, S, K, K), weights σ_s(j) T_ij K_ij (B, S, c))`
+    (`_offset_tables`); the receiver itself gets weight 0."""
+    products, sizes = tables
     centres = voxels.centres
     n = centres.shape[0]
     cells = jnp.asarray(voxels.index, jnp.int32)
@@ -704,15 +829,25 @@ def _pair_terms(voxels, extinction, sigma_s, products, stencil, receivers):
         sources = source_index
     offset_cells = cells[receivers][:, None, :] - cells[source_index] + (voxels.grid - 1)
     side = 2 * voxels.grid - 1
-    pair_products = products.reshape((-1,) + products.shape[-2:])[
-        (offset_cells[..., 0] * side + offset_cells[..., 1]) * side + offset_cells[..., 2]]
+    flat_offset = (offset_cells[..., 0] * side + offset_cells[..., 1]) * side + offset_cells[..., 2]
+    pair_products = products.reshape((-1,) + products.shape[-2:])[flat_offset]
     offset = centres[receivers][:, None, :] - centres[source_index]  # from source j to receiver i
     distance = jnp.sqrt(jnp.sum(offset * offset, axis=-1))
     distance_safe = jnp.where(valid, distance, 1.0)
     column = jax.vmap(voxels.columns)(receivers, source_index, distance_safe)
     transmittance = jnp.exp(-column[..., None] * extinction)
-    kernel = jnp.where(valid, ball_kernel(distance_safe, voxels.radius), 0.0)
+    kernel = jnp.where(valid, sizes.reshape(-1)[flat_offset], 0.0)
     return sources, pair_products, sigma_s[source_index] * transmittance * kernel[..., None]
+
+
+def _own_kernel(voxels, sigma_t, sigma_bar):
+    r"""A voxel's own kernel (N, K, K, c) (m) in a grid fog: the exact one of the cube (`near_field_kernels`)
+    at the mean extinction `sigma_bar`, times the ball's own kernel at the voxel's extinction over the ball's at
+    the mean, $(1 - e^{-\sigma_t a})/\sigma_t$ (the extinction's effect within the voxel)."""
+    exact = near_field_kernels(voxels.spacing, jnp.reshape(sigma_bar, (1,)))[0, :, :, 0]  # (K, K)
+    ball = voxels.radius * segment_mean_transmittance(sigma_t * voxels.radius)  # (N, c)
+    ratio = ball / (voxels.radius * segment_mean_transmittance(sigma_bar * voxels.radius))
+    return exact[None, :, :, None] * ratio[:, None, None, :]
 
 
 def _apply_pairs(terms, s):
@@ -734,22 +869,26 @@ def _gather_operator(voxels, sigma_s, sigma_t, extinction, p_k, chi_k, stencil):
     while n % block:  # blocks of equal size (n = grid³ has many divisors)
         block -= 1
     blocks = jnp.arange(n, dtype=jnp.int32).reshape(n // block, block)
-    own = (sigma_s * voxels.radius * segment_mean_transmittance(sigma_t * voxels.radius))[:, None, :] * chi_k[:, None]
-    products = _offset_products(voxels)
+    sigma_bar = jnp.mean(sigma_t)
+    own = _own_kernel(voxels, sigma_t, sigma_bar) * sigma_s[:, None, None, :]  # (N, K, K, c)
+    tables = _offset_tables(voxels, sigma_bar)
+
+    def own_term(s):
+        return jnp.einsum("nkmc,nmc->nkc", own, s)
 
     def terms(receivers):
-        return _pair_terms(voxels, extinction, sigma_s, products, stencil, receivers)
+        return _pair_terms(voxels, extinction, sigma_s, tables, stencil, receivers)
 
     if n * per_receiver * (SH_DEGREE + 1) ** 4 <= CACHED_PAIR_TERMS:
         stored = jax.lax.map(terms, blocks)
 
         def apply(s):
             gathered = jax.lax.map(lambda t: _apply_pairs(t, s), stored)
-            return p_k[:, None] * gathered.reshape(s.shape) + own * s
+            return p_k[:, None] * (gathered.reshape(s.shape) + own_term(s))
     else:
         def apply(s):
             gathered = jax.lax.map(lambda receivers: _apply_pairs(terms(receivers), s), blocks)
-            return p_k[:, None] * gathered.reshape(s.shape) + own * s
+            return p_k[:, None] * (gathered.reshape(s.shape) + own_term(s))
     return apply
 
 
@@ -818,6 +957,16 @@ def _convolution_operator(voxels, sigma_s, sigma_t, extinction, p_k, chi_k, sten
     sorted_pairs = np.argsort(classes, kind="stable")
     upper_k, upper_k2, odd_axes, classes = (x[sorted_pairs] for x in (upper_k, upper_k2, odd_axes, classes))
     kernel = products[:, order[upper_k], order[upper_k2], None] * weight[:, None, :]  # (n³, pairs, c)
+    # The near offsets' exact kernels (`near_field_kernels`), the voxel's own among them.
+    near = _near_field_offsets()
+    near_rows = np.flatnonzero(np.all(near < n, axis=-1))
+    near_flat = (near[near_rows, 0] * n + near[near_rows, 1]) * n + near[near_rows, 2]
+    if stencil is not None:
+        allowed = {tuple(o) for o in np.asarray(stencil)} | {(0, 0, 0)}
+        keep_near = np.array([tuple(o) in allowed for o in near[near_rows]])
+        near_rows, near_flat = near_rows[keep_near], near_flat[keep_near]
+    exact = near_field_kernels(voxels.spacing, voxels.density[0] * extinction)[near_rows]
+    kernel = kernel.at[near_flat].set(exact[:, order[upper_k], order[upper_k2], :] * sigma_s[0])
     kernel = jnp.transpose(kernel, (1, 2, 0)).reshape(kernel.shape[1:] + (n,) * 3)
     parts = []
     for kind in np.unique(classes):
@@ -842,7 +991,6 @@ def _convolution_operator(voxels, sigma_s, sigma_t, extinction, p_k, chi_k, sten
         np.where(odd_rows[:, None] & odd_rows[None, :], -1.0, 1.0)
     matrix = jnp.moveaxis(spectrum, 0, -1)[..., pair_index] * jnp.asarray(sign, dtype)  # (c, 2n, 2n, n+1, K, K)
     inverse = np.argsort(order)
-    own = (sigma_s * voxels.radius * segment_mean_transmittance(sigma_t * voxels.radius))[:, None, :] * chi_k[:, None]
 
     def apply(s):
         field = jnp.moveaxis(s[:, order].reshape((n, n, n) + s.shape[1:]), (0, 1, 2), (-3, -2, -1))
@@ -859,7 +1007,7 @@ def _convolution_operator(voxels, sigma_s, sigma_t, extinction, p_k, chi_k, sten
         gathered_hat = jnp.moveaxis(jax.lax.complex(real, imag), -1, 0)
         gathered = jnp.fft.irfftn(gathered_hat, s=(size,) * 3, axes=(-3, -2, -1))[..., :n, :n, :n]
         gathered = jnp.moveaxis(gathered, (-3, -2, -1), (0, 1, 2)).reshape(s.shape)[:, inverse]
-        return p_k[:, None] * gathered.astype(s.dtype) + own * s
+        return p_k[:, None] * gathered.astype(s.dtype)
 
     return apply
 
@@ -1133,10 +1281,12 @@ def _isotropic_tail(voxels, medium, scaled_beta, absorption, chi_k, stencil):
     sigma_t = voxels.density[:, None] * extinction[None, :]
     # A = S diag(d): S (c, N, N) symmetric (receiver i, source j: p₀T_ijK_ij, and the own ball's a·(1 − e^{−σ_t a})/
     # (σ_t a) on the diagonal), d (N, c) the sources' σ_s times the energy-conserving scale.
-    own = (voxels.radius * segment_mean_transmittance(sigma_t * voxels.radius)).T  # (c, N)
     if voxels.heterogeneous:
-        off_diagonal = _dense_symmetric(voxels, extinction, stencil)
+        sigma_bar = jnp.mean(sigma_t)
+        own = _own_kernel(voxels, sigma_t, sigma_bar)[:, 0, 0, :].T / (4.0 * math.pi)  # (c, N)
+        off_diagonal = _dense_symmetric(voxels, extinction, stencil, sigma_bar)
     else:
+        own = 0.0  # in the convolution's own kernel (`near_field_kernels`)
         off_diagonal = _convolved_symmetric(voxels, extinction, stencil)
 
     def symmetric(x):  # S x, x (c, N)
@@ -1160,9 +1310,10 @@ def _isotropic_tail(voxels, medium, scaled_beta, absorption, chi_k, stencil):
     return propagate
 
 
-def _dense_symmetric(voxels, extinction, stencil):
+def _dense_symmetric(voxels, extinction, stencil, sigma_bar):
     """x ↦ S x (c, N) → (c, N) off the diagonal of `_isotropic_tail`'s S, S_ij = p₀ T_ij K_ij, as a dense
-    matrix per channel (the pairs' columns through a grid fog's densities)."""
+    matrix per channel (the pairs' columns through a grid fog's densities; the kernels' sizes those of
+    `_offset_tables` at the mean extinction `sigma_bar`)."""
     n = voxels.centres.shape[0]
     centres = voxels.centres
     offset = centres[:, None, :] - centres[None, :, :]
@@ -1180,7 +1331,12 @@ def _dense_symmetric(voxels, extinction, stencil):
         column = jax.vmap(lambda i, d: voxels.columns(i, sources, d))(receivers, distance_safe)
     else:
         column = voxels.density[0] * distance_safe
-    kernel = jnp.where(keep, ball_kernel(distance_safe, voxels.radius), 0.0) / (4.0 * math.pi)
+    _, sizes = _offset_tables(voxels, sigma_bar)
+    grid = voxels.grid
+    side = 2 * grid - 1
+    offset_cells = cells[:, None, :] - cells[None, :, :] + (grid - 1)
+    flat_offset = (offset_cells[..., 0] * side + offset_cells[..., 1]) * side + offset_cells[..., 2]
+    kernel = jnp.where(keep, sizes.reshape(-1)[flat_offset], 0.0) / (4.0 * math.pi)
     matrix = jnp.moveaxis(jnp.exp(-column[..., None] * extinction) * kernel[..., None], -1, 0)  # (c, N, N)
     return lambda x: jnp.einsum("cij,cj->ci", matrix, x)
 
@@ -1204,6 +1360,19 @@ def _convolved_symmetric(voxels, extinction, stencil):
     distance_safe = jnp.where(keep, distance, 1.0)
     kernel = jnp.where(keep, ball_kernel(distance_safe, voxels.radius), 0.0)[..., None] / (4.0 * math.pi) * \
         jnp.exp(-(voxels.density[0] * distance_safe)[..., None] * extinction)  # (2n, 2n, 2n, c)
+    # The near offsets' exact kernels, the voxel's own among them (`near_field_kernels`; its l = 0 term).
+    near = _near_field_offsets()
+    magnitude = np.abs(offsets)
+    reach = min(NEAR_FIELD_CELLS, n - 1)
+    close = np.all(magnitude <= reach, axis=-1) & np.all(np.abs(offsets) < n, axis=-1)
+    if stencil is not None:
+        close &= (np.sum(offsets ** 2, axis=-1) <= np.max(np.sum(np.asarray(stencil) ** 2, axis=-1))) | \
+            np.all(offsets == 0, axis=-1)
+    side = NEAR_FIELD_CELLS + 1
+    rows = ((magnitude[..., 0] * side + magnitude[..., 1]) * side + magnitude[..., 2])[close]
+    assert np.array_equal(near[rows], magnitude[close])
+    own_and_near = near_field_kernels(voxels.spacing, voxels.density[0] * extinction)[:, 0, 0, :] / (4.0 * math.pi)
+    kernel = kernel.at[close].set(own_and_near[rows])
     # The kernel is even in every axis: its spectrum is real.
     spectrum = jnp.fft.rfftn(jnp.moveaxis(kernel, -1, 0), axes=(-3, -2, -1)).real.astype(dtype)
 
