@@ -68,7 +68,7 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
-from helpers import relative_rmse  # noqa: E402  (tests/helpers.py: the one home of relative RMSE)
+from helpers import pinhole_directions, relative_rmse  # noqa: E402  (tests/helpers.py: the one home of relative RMSE)
 
 RESULTS = ROOT / "benchmarks" / "results"
 REFS = RESULTS / "multiple_validation_refs"
@@ -570,6 +570,32 @@ def evaluation_supersample(reference):
     return MITSUBA_SUPERSAMPLE if str(reference["source"]) == "mitsuba volpath" else SUPERSAMPLE
 
 
+# Pixels within this many pixel widths (angle at the camera) of a point or spot light are left out of the
+# comparison: there the light's own airlight (single scattering's 1/d, the analytic part) is the pixel, and the
+# references' collision estimator, whose next-event term near the light is 1/r² (unbounded variance), is not
+# converged: lamp07's reference pixel is G 0.73 against B 0.74 where β_G/β_B = 0.41 (one pixel held 97% of its
+# squared error, lamp04's 91%). The report gives the errors with those pixels too (`error_with_light_pixels`).
+LIGHT_PIXEL_RADIUS = 0.75
+
+
+def light_pixel_mask(document):
+    """(H, W) bool: the pixels compared, False within `LIGHT_PIXEL_RADIUS` pixels of a point or spot light."""
+    camera = document["camera"]
+    directions, _ = pinhole_directions(np.asarray(camera["position"], float), np.asarray(camera["look_at"], float),
+                                       np.asarray(camera.get("up", [0.0, 0.0, 1.0]), float), camera["fov_y_deg"],
+                                       camera["width"], camera["height"])
+    keep = np.ones(directions.shape[:2], bool)
+    pixel = math.radians(camera["fov_y_deg"]) / camera["height"]
+    for light in document["lights"]:
+        if light["kind"] not in ("point", "spot"):
+            continue
+        to_light = np.asarray(light["position"], float) - np.asarray(camera["position"], float)
+        to_light /= np.linalg.norm(to_light)
+        angle = np.arccos(np.clip(directions @ to_light, -1.0, 1.0))
+        keep &= angle > LIGHT_PIXEL_RADIUS * pixel
+    return keep
+
+
 def corrected(error, noise):
     return float(math.sqrt(max(error * error - noise * noise, 0.0)))
 
@@ -589,6 +615,17 @@ def evaluate(scene, reference, only=None, old=None):
            "reference_seconds": float(reference.get("seconds", 0.0)), "error": {}, "raw_error": {},
            "channel_bias": {}, "finite": {}}
     ref = np.asarray(reference["radiance"], np.float64)
+    keep = light_pixel_mask(document)
+    masked = not np.all(keep)
+    row["light_pixels_excluded"] = int(np.sum(~keep))
+    if masked:
+        # The noise of the compared pixels: from the halves where the reference has them; a Mitsuba reference
+        # (no halves) is compared raw there (its noise, most of it in the left-out pixels, is not subtracted).
+        row["reference_noise_all"] = row["reference_noise"]
+        if "half_a" in reference:
+            row["reference_noise"] = halves_noise(np.asarray(reference["half_a"], np.float64)[keep],
+                                                  np.asarray(reference["half_b"], np.float64)[keep])
+    subtracted = row["reference_noise"] if not masked or "half_a" in reference else 0.0
     mitsuba = load_mitsuba(scene["name"], document)
     if mitsuba is not None and row["reference"] != "mitsuba volpath":
         other = np.asarray(mitsuba["radiance"], np.float64)
@@ -602,9 +639,12 @@ def evaluate(scene, reference, only=None, old=None):
         image = np.asarray(render_scene(document, method, supersample=row["supersample"]), np.float64)
         if "mitsuba" in row:
             row["mitsuba"]["error"][method] = corrected(relative_rmse(image, other), float(mitsuba["noise"]))
-        raw = relative_rmse(image, ref)
+        raw = relative_rmse(image[keep], ref[keep])
         row["raw_error"][method] = raw
-        row["error"][method] = corrected(raw, row["reference_noise"])
+        row["error"][method] = corrected(raw, subtracted)
+        if masked:
+            row.setdefault("error_with_light_pixels", {})[method] = corrected(relative_rmse(image, ref),
+                                                                               row["reference_noise_all"])
         row["channel_bias"][method] = [float(image[..., c].mean() / ref[..., c].mean() - 1.0) for c in range(3)]
         row["finite"][method] = bool(np.all(np.isfinite(image)))
     for method in kept:

@@ -64,11 +64,11 @@ def _sun_transmittance(z, mu_s):
 
 
 def reference_entry(h, mu_s, albedo, n_nu=96, n_phi=720):
-    """(Ψ_ms, J_h, J_z) (3, 3) of the plane-parallel sky at altitude h for a unit sun of cos zenith μ_s > 0,
+    """(Ψ_ms, J_h, J_z, Q_hh, Q_aa, Q_hz) (6, 3) of the plane-parallel sky at altitude h for a unit sun of cos zenith μ_s > 0,
     by float64 quadrature: Gauss–Legendre in ν on each hemisphere, the midpoint rule in azimuth, composite
     Gauss–Legendre along each ray (t on geometric panels), closed-form transmittances; Mie by Cornette–Shanks,
     Rayleigh's phase, the lit Lambertian ground. The same model as the table (first scattering with the media's
-    phases, the series 1/(1 − f_ms) on Ψ and J, f_ms with the ground's return a·T), none of its code."""
+    phases, the series 1/(1 − f_ms) on Ψ, J and Q, f_ms with the ground's return a·T), none of its code."""
     x, w = np.polynomial.legendre.leggauss(n_nu)
     nus = np.concatenate([0.5 * (x - 1.0), 0.5 * (x + 1.0)])
     nu_weights = np.concatenate([0.5 * w, 0.5 * w])
@@ -76,6 +76,7 @@ def reference_entry(h, mu_s, albedo, n_nu=96, n_phi=720):
     sin_s = math.sqrt(1 - mu_s * mu_s)
     psi = np.zeros(3)
     first = np.zeros((2, 3))  # along x (the sun's azimuth) and z
+    second = np.zeros((3, 3))  # Q_xx, Q_yy, Q_xz
     fraction = np.zeros(3)
     for nu, weight in zip(nus, nu_weights):
         t_end = min((TOP_M - h) / nu if nu > 0 else h / -nu, MAX_RAY_M)
@@ -102,22 +103,29 @@ def reference_entry(h, mu_s, albedo, n_nu=96, n_phi=720):
         psi += weight / 2 * mean_phi
         first[0] += weight / 2 * sin_nu * (np.cos(phis)[:, None] * radiance).mean(axis=0)
         first[1] += weight / 2 * nu * mean_phi
+        cos_phi, sin_phi = np.cos(phis)[:, None], np.sin(phis)[:, None]
+        second[0] += weight / 2 * ((sin_nu ** 2 * cos_phi ** 2 - 1.0 / 3.0) * radiance).mean(axis=0)
+        second[1] += weight / 2 * ((sin_nu ** 2 * sin_phi ** 2 - 1.0 / 3.0) * radiance).mean(axis=0)
+        second[2] += weight / 2 * (sin_nu * nu * cos_phi * radiance).mean(axis=0)
     series = 1.0 / (1.0 - fraction)
-    return np.concatenate([(psi * series)[None], first * series], axis=0)
+    return np.concatenate([(psi * series)[None], first * series, second * series], axis=0)
 
 
 @pytest.mark.parametrize("altitude, mu_s", [(500.0, 0.3), pytest.param(6000.0, 0.1, marks=pytest.mark.slow)])
 def test_table_entry_matches_nested_quadrature(altitude, mu_s):
-    """One entry of the altitude table (2048 directions, the table's march) against the float64 quadrature."""
+    """One entry of the altitude table (2048 directions, the table's march; Ψ, J and the second moment Q)
+    against the float64 quadrature."""
     media = _plane_parallel_media(0.3)
     sphere = jnp.asarray(multiple_lut.fibonacci_sphere(2048))
     entry = np.asarray(jax.jit(lambda h, mu: multiple_lut.altitude_entry(media, h, mu, sphere))(
         jnp.asarray(altitude), jnp.asarray(mu_s)))
     expected = reference_entry(altitude, mu_s, 0.3)
     np.testing.assert_allclose(entry[0], expected[0], rtol=0.015)
-    # The first moment, relative to Ψ (its size as a fraction of the mean radiance is what the source sees).
+    # The first and second moments, relative to Ψ (their size as a fraction of the mean radiance is what the
+    # source sees).
     np.testing.assert_allclose(entry[1:], expected[1:], atol=0.015 * float(np.max(expected[0])))
-    assert np.max(np.abs(expected[1:])) > 0.05 * np.max(expected[0])  # the moment is not negligible here
+    assert np.max(np.abs(expected[1:3])) > 0.05 * np.max(expected[0])  # the moments are not negligible here
+    assert np.max(np.abs(expected[3:])) > 0.05 * np.max(expected[0])
 
 
 def test_table_is_built_from_its_entries_and_read_at_its_nodes():
@@ -442,3 +450,27 @@ def test_cli_prints_the_warning_as_one_line(capsys, monkeypatch, tmp_path):
     assert len(lines) == 2 and all(line.startswith("warning: render.multiple.method: lights[") for line in lines)
     assert "UserWarning" not in err and "Traceback" not in err
     assert (tmp_path / "street.exr").exists()
+
+
+def test_in_scattered_is_the_phase_integral_of_the_degree_two_radiance():
+    """`in_scattered` with Ψ, J and Q equals ∫ p(ω·d) L(ω) dω for L = Ψ + 3J·ω + (15/2)ω·Qω (a Fibonacci sphere
+    of 200000 directions here): the Funk–Hecke weights g₁ and χ₂ of HG and Cornette–Shanks phases."""
+    from scatter_jax.media._phase import CornetteShanksPhase, HenyeyGreensteinPhase
+    rng = np.random.default_rng(3)
+    psi = np.array([1.0, 0.7, 0.5])
+    first = 0.15 * rng.standard_normal((3, 3))
+    q = 0.05 * rng.standard_normal((3, 3, 3))
+    q = 0.5 * (q + np.transpose(q, (1, 0, 2)))
+    q -= np.eye(3)[:, :, None] * np.trace(q)[None, None, :] / 3.0
+    d = np.array([0.3, -0.5, 0.81])
+    d /= np.linalg.norm(d)
+    omega = np.asarray(multiple_lut.fibonacci_sphere(200000))
+    radiance = psi + 3.0 * omega @ first + 7.5 * np.einsum("ni,nj,ijc->nc", omega, omega, q)
+    for phase in (HenyeyGreensteinPhase(g=jnp.asarray(0.7)), CornetteShanksPhase(g=jnp.asarray(0.6))):
+        # Light arriving from ω scattered toward the camera: the propagation direction −ω turned into −d.
+        p = np.asarray(phase(jnp.asarray(omega @ d)))
+        expected = 4.0 * np.pi * np.mean(p[:, None] * radiance, axis=0)
+        got = multiple_lut.in_scattered(((jnp.ones(3),),), ((phase.mean_cosine(),),), ((1.0,),), jnp.asarray(psi),
+                                        jnp.asarray(first), jnp.asarray(d), jnp.asarray(q),
+                                        ((phase.second_moment(),),))
+        np.testing.assert_allclose(np.asarray(got), expected, rtol=2e-3)

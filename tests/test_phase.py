@@ -176,3 +176,20 @@ def test_between_holds_the_peak_in_float32(kind, g):
         value = _make(kind, g32, jnp.float32).between(jnp.asarray(d32), jnp.asarray(l32))
         assert value.dtype == jnp.float32
         assert abs(float(value) / exact - 1.0) <= 16 * 2.0 ** -24, (angle, float(value), exact)
+
+
+@pytest.mark.parametrize("g", [0.0, 0.5, 0.8, 0.95])
+def test_second_moment_against_a_quadrature_written_here(g):
+    """χ₂ = ∫ p P₂(cos θ) dω: HG's closed form g², Rayleigh's 1/10, isotropic 0, and Cornette–Shanks's default
+    quadrature against composite Gauss–Legendre panels graded toward the forward peak (float64)."""
+    hg, cs = HenyeyGreensteinPhase(g=jnp.asarray(g)), CornetteShanksPhase(g=jnp.asarray(g))
+    assert float(hg.second_moment()) == pytest.approx(g * g, abs=1e-12)
+    assert RayleighPhase().second_moment() == pytest.approx(0.1)
+    assert IsotropicPhase().second_moment() == 0.0
+    breaks = np.concatenate([[-1.0], 1.0 - np.geomspace(2.0, 1e-6, 60)[1:], [1.0]])
+    mu, w = composite_gauss_legendre(breaks, 16)
+    reference = 2 * math.pi * np.sum(w * np.asarray(cs(jnp.asarray(mu))) * 0.5 * (3 * mu * mu - 1))
+    assert float(cs.second_moment()) == pytest.approx(reference, rel=1e-6)
+    # And the generic quadrature on HG (the base class's) agrees with its closed form.
+    from scatter_jax.media._phase import Phase
+    assert float(Phase.second_moment(hg)) == pytest.approx(g * g, rel=1e-6, abs=1e-12)

@@ -17,6 +17,7 @@ from typing import ClassVar
 
 import equinox as eqx
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, Float
 
 _INV_4PI = 1.0 / (4.0 * math.pi)
@@ -24,6 +25,9 @@ _INV_4PI = 1.0 / (4.0 * math.pi)
 # The paper's range for the "improved" (Cornette–Shanks) phase, and the standard one for HG.
 HG_G_RANGE = (-0.999, 0.999)
 CORNETTE_SHANKS_G_RANGE = (-0.75, 0.99)
+# Gauss–Legendre nodes of `Phase.second_moment`'s default quadrature (Cornette–Shanks χ₂ within 1e-10 at
+# g = 0.8, 3e-4 at g = 0.99, of 4096 nodes).
+SECOND_MOMENT_NODES = 512
 
 
 class Phase(eqx.Module):
@@ -69,6 +73,13 @@ class Phase(eqx.Module):
         """The mean cosine g₁ = ∫ p cosθ dω (the first Legendre moment; dimensionless)."""
         raise TypeError(f"no mean cosine for the phase {type(self).__name__}")
 
+    def second_moment(self):
+        """χ₂ = ∫ p P₂(cosθ) dω (the second normalised Legendre moment; dimensionless): by default
+        `SECOND_MOMENT_NODES` Gauss–Legendre nodes in cos θ (traced in the phase's parameters)."""
+        x, w = np.polynomial.legendre.leggauss(SECOND_MOMENT_NODES)
+        mu = jnp.asarray(x, jnp.result_type(float))
+        return 2.0 * math.pi * jnp.sum(jnp.asarray(w) * self(mu) * 0.5 * (3.0 * mu * mu - 1.0))
+
 
 class IsotropicPhase(Phase):
     """$p = 1/(4\\pi)$."""
@@ -79,6 +90,9 @@ class IsotropicPhase(Phase):
         return jnp.full_like(cos_theta, _INV_4PI)
 
     def mean_cosine(self):
+        return 0.0
+
+    def second_moment(self):
         return 0.0
 
 
@@ -95,6 +109,10 @@ class RayleighPhase(Phase):
 
     def mean_cosine(self):
         return 0.0
+
+    def second_moment(self):
+        """1/10: (1 + cos²θ) = 4/3 + (2/3)P₂."""
+        return 0.1
 
 
 def _hg_denominator(g, one_minus_cos, one_plus_cos):
@@ -127,6 +145,9 @@ class HenyeyGreensteinPhase(Phase):
 
     def mean_cosine(self):
         return self.g
+
+    def second_moment(self):
+        return self.g * self.g
 
 
 class CornetteShanksPhase(Phase):

@@ -17,19 +17,27 @@ The geometric series $1/(1 - f_{ms})$ sums the orders beyond the second, assumin
 fraction as the second. The view march's source gains $\sigma_s(\mathbf x)\,E\,\Psi_{ms}$ (isotropic: its
 phase is not applied at $\mathbf x$), Hillaire's Eq. 10–11.
 
-Three changes to Hillaire's recipe, measured against the path tracer and DISORT (docs/multiple_scattering.md,
+Four changes to Hillaire's recipe, measured against the path tracer and DISORT (docs/multiple_scattering.md,
 docs/multiple_validation.md), none adding a dimension to the table:
 
 - the light's first scattering toward $\mathbf x$ uses the media's own phase functions,
   $\sum_c\beta_c\rho_c\,p_c(\boldsymbol\omega\cdot\mathbf l)$, instead of $p_u$ (a low sun's sky is lit mostly
   along the horizon, where the Rayleigh phase is 12% above isotropic: this brings a 5° sun's sky from
   4.6–5.8% to 3.3–3.6% relative RMSE; `FIRST_SCATTERING = "isotropic"` restores Hillaire's choice);
-- the table also keeps the first moment $\mathbf J = \frac{1}{4\pi}\int\boldsymbol\omega\,L'\,d\omega$ of the
+- the table keeps the first moment $\mathbf J = \frac{1}{4\pi}\int\boldsymbol\omega\,L'\,d\omega$ of the
   second order's radiance, scaled by the same series, so that the radiance arriving at $\mathbf x$ is
   $L \approx \Psi_{ms} + 3\mathbf J\cdot\boldsymbol\omega$ and each component scatters it toward the camera with
   its phase to first order, $\beta_c\rho_c\,(\Psi_{ms} + 3 g_{1,c}\,\mathbf d\cdot\mathbf J)^+$ with $g_{1,c}$ the
   phase's mean cosine (0 for isotropic and Rayleigh phases, whose source is Hillaire's). A forward-scattering
   fog seen from the sun's side is otherwise twice too bright;
+- and its second moment $Q_{ij} = \frac{1}{4\pi}\int(\omega_i\omega_j - \delta_{ij}/3)L'\,d\omega$ (three numbers
+  per entry: in the sun's vertical plane $Q_{hh}$, $Q_{aa}$, $Q_{hz}$), so that
+  $L \approx \Psi + 3\mathbf J\cdot\boldsymbol\omega + \frac{15}{2}\boldsymbol\omega\cdot Q\boldsymbol\omega$ and each
+  component adds $\frac{15}{2}\chi_{2,c}\,\mathbf d\cdot Q\mathbf d$ ($\chi_2$ the phase's second Legendre moment,
+  `Phase.second_moment`): the sky's light arrives mostly along the horizon, where a forward Mie lobe seen
+  along the horizon picks it up. Against DISORT, a plane-parallel sky looking away from a 38° sun (campaign
+  sky00) went from 6.1% to 2.3% (the multiple part at the horizon from 25% to 8% dark), the sky over a
+  ground of albedo 0.3 from 2.6% to 1.7%;
 - $L_f$ counts the ground: a unit isotropic radiance gives it the irradiance π, which it returns as radiance
   a, so a direction that ends on the ground adds $T(\mathbf x, \mathbf p)\,a$ and the series sums the
   ground's inter-reflection with the air (Hillaire's $f_{ms}$ has the air alone: a plane-parallel sky over a
@@ -37,8 +45,8 @@ docs/multiple_validation.md), none adding a dimension to the table:
   `GROUND_IN_SERIES = False` restores his).
 
 The ground under the layered media is lit by the table's sky as well as by the lights: its irradiance from
-the radiance $\Psi + 3\mathbf J\cdot\boldsymbol\omega$ over the upper hemisphere is
-$\pi\Psi + 2\pi\,\mathbf n\cdot\mathbf J$ (`SkyAverage.irradiance`, `AltitudeSource.ground_irradiance`;
+the radiance $\Psi + 3\mathbf J\cdot\boldsymbol\omega + \frac{15}{2}\boldsymbol\omega\cdot Q\boldsymbol\omega$ over
+the upper hemisphere is $\pi\Psi + 2\pi\,\mathbf n\cdot\mathbf J + \frac{15\pi}{8}\mathbf n\cdot Q\mathbf n$ (`SkyAverage.irradiance`, `AltitudeSource.ground_irradiance`;
 the view march adds $a/\pi$ of it where a ray ends on the ground). Without it the ground seen below the
 horizon was 13–35% dark against DISORT, the bluer the darker (`GROUND_SKYLIGHT = False` leaves it out).
 
@@ -208,8 +216,9 @@ def _march_direction(media, shadowing, lights, position, direction, steps, t_lim
 
 def _sphere_integral(media, shadowing, lights, position, directions, steps, t_limit, background=None,
                      series=True):
-    r"""The moments (4, c) at `position`: Ψ_ms (the means of L' and L_f over the directions and the series,
-    Eq. 5–9) and the first moment $\mathbf J = \frac{1}{4\pi}\int \boldsymbol\omega\,L'\,d\omega$ (x, y, z).
+    r"""The moments (10, c) at `position`: Ψ_ms (the means of L' and L_f over the directions and the series,
+    Eq. 5–9), the first moment $\mathbf J = \frac{1}{4\pi}\int \boldsymbol\omega\,L'\,d\omega$ (x, y, z) and
+    the second $Q_{ij} = \frac{1}{4\pi}\int(\omega_i\omega_j - \delta_{ij}/3)\,L'\,d\omega$ (xx, yy, zz, xy, xz, yz).
 
     `t_limit(direction)` is where each direction's march ends at the latest (m); `background(transmittance,
     direction)` what lies beyond it. `series` False keeps the second order alone (`orders: 2`).
@@ -227,9 +236,15 @@ def _sphere_integral(media, shadowing, lights, position, directions, steps, t_li
     series = 1.0 / (1.0 - jnp.minimum(f_ms, 0.999)) if series else 1.0
     psi = second_order * series
     first_moment = jnp.mean(directions[:, :, None] * radiance[:, None, :], axis=0)
+    # The second moment Q_ij = (1/4π)∫(ω_iω_j − δ_ij/3) L' dω: xx, yy, zz, xy, xz, yz.
+    pairs = np.array([[0, 0], [1, 1], [2, 2], [0, 1], [0, 2], [1, 2]])
+    outer = directions[:, pairs[:, 0]] * directions[:, pairs[:, 1]] - jnp.asarray(
+        np.where(pairs[:, 0] == pairs[:, 1], 1.0 / 3.0, 0.0), directions.dtype)
+    second_moment = jnp.mean(outer[:, :, None] * radiance[:, None, :], axis=0)
     if MOMENT_SERIES:
         first_moment = first_moment * series
-    return jnp.concatenate([psi[None], first_moment], axis=0)
+        second_moment = second_moment * series
+    return jnp.concatenate([psi[None], first_moment, second_moment], axis=0)
 
 
 class _UnitSun(eqx.Module):
@@ -266,12 +281,12 @@ def _lerp_rows_and_cos_zenith(table, i, fi, cos_zenith):
 
 
 class AltitudeLUT(eqx.Module):
-    r"""Ψ_ms and the first moment J per unit irradiance (sr⁻¹, per channel) over (altitude, cos sun zenith μ_s).
+    r"""Ψ_ms, the first moment J and the second Q per unit irradiance (sr⁻¹, per channel) over (altitude, cos sun zenith μ_s).
 
     One table per layered medium, over that medium's altitude range, all computed with every layered medium
-    (so each holds the same field): `tables[k][i, j]` holds (Ψ_ms, J_h, J_z) (3, c), J's components along
-    the horizontal toward the light's azimuth and along the local zenith (the third, across, vanishes by
-    symmetry). Rows: an atmosphere's altitudes crowd quadratically toward the ground,
+    (so each holds the same field): `tables[k][i, j]` holds (Ψ_ms, J_h, J_z, Q_hh, Q_aa, Q_hz) (6, c), the
+    components along the horizontal toward the light's azimuth (h), across it (a) and along the local zenith
+    (z); the others vanish by symmetry, and Q_zz = −Q_hh − Q_aa. Rows: an atmosphere's altitudes crowd quadratically toward the ground,
     $h = h_{top}x^2$ (its densities fall off with scale heights of 8 and 1.2 km over 100 km); a fog's are
     uniform from its lower end to its top. Columns: μ_s uniform over [−1, 1] (Hillaire's parametrisation).
     `lookup` is bilinear, clamps to a table's ends, and reads the first fog table whose range holds the
@@ -341,7 +356,7 @@ def _altitude_ranges(media):
 
 
 def altitude_entry(media, altitude_m, cos_zenith, sphere, series=True):
-    """One table entry (3, c): (Ψ_ms, J_h, J_z) at (0, 0, h) lit by a unit sun of cos zenith μ_s in the x–z
+    """One table entry (6, c): (Ψ_ms, J_h, J_z, Q_hh, Q_aa, Q_hz) at (0, 0, h) lit by a unit sun of cos zenith μ_s in the x–z
     plane, from the directions `sphere` (n, 3). At (0, 0, h) the planet's local zenith is +z in both shapes,
     and a height fog is flat in z."""
     h, mu = altitude_m, cos_zenith
@@ -352,7 +367,9 @@ def altitude_entry(media, altitude_m, cos_zenith, sphere, series=True):
                    irradiance=jnp.ones((channels,), dtype))
     moments = _sphere_integral(media, media, (sun,), position, sphere, MARCH_STEPS,
                                lambda direction: jnp.asarray(MAX_RAY_LENGTH_M, dtype), series=series)
-    return moments[jnp.array([0, 1, 3])]  # Ψ, J_x (toward the sun's azimuth), J_z
+    # Ψ, J_x (toward the sun's azimuth), J_z, Q_xx, Q_yy, Q_xz (J_y, Q_xy, Q_yz vanish by symmetry; Q_zz =
+    # −Q_xx − Q_yy).
+    return moments[jnp.array([0, 1, 3, 4, 5, 8])]
 
 
 def build_altitude_lut(media, directions: int, dtype, series: bool = True) -> AltitudeLUT:
@@ -378,17 +395,21 @@ def mean_cosine(phase) -> Array | float:
     return phase.mean_cosine()
 
 
-def in_scattered(betas, cosines, densities, psi, first_moment, direction):
-    r"""$\sum_c \beta_c\rho_c \max(\Psi + 3 g_{1,c}\,\mathbf d\cdot\mathbf J, 0)$ (c,): the radiance
-    $L \approx \Psi + 3\mathbf J\cdot\boldsymbol\omega$ scattered toward the camera (view direction d) by each
-    component's phase, to its first Legendre moment (exact for an isotropic or Rayleigh phase and an
-    isotropic L). `betas`, `cosines`: per medium, per component (β or None, g₁); `densities` alike."""
+def in_scattered(betas, cosines, densities, psi, first_moment, direction, second_moment=None, seconds=None):
+    r"""$\sum_c \beta_c\rho_c \max(\Psi + 3 g_{1,c}\,\mathbf d\cdot\mathbf J + \frac{15}{2}\chi_{2,c}\,
+    \mathbf d\cdot Q\,\mathbf d, 0)$ (c,): the radiance $L \approx \Psi + 3\mathbf J\cdot\boldsymbol\omega +
+    \frac{15}{2}\boldsymbol\omega\cdot Q\boldsymbol\omega$ (its Legendre expansion to degree 1, or 2 with the second
+    moment Q (3, 3, c)) scattered toward the camera (view direction d) by each component's phase to the same
+    degree (Funk–Hecke). `betas`, `cosines`, `seconds`: per medium, per component (β or None, g₁, χ₂);
+    `densities` alike."""
     along = jnp.sum(direction[:, None] * first_moment, axis=0)  # d·J (c,)
+    quadratic = 0.0 if second_moment is None else jnp.einsum("i,j,ijc->c", direction, direction, second_moment)
     total = 0.0
-    for medium_betas, medium_cosines, rho in zip(betas, cosines, densities):
-        for beta, g1, density in zip(medium_betas, medium_cosines, rho):
+    seconds = seconds if seconds is not None else [[0.0] * len(b) for b in betas]
+    for medium_betas, medium_cosines, medium_seconds, rho in zip(betas, cosines, seconds, densities):
+        for beta, g1, chi2, density in zip(medium_betas, medium_cosines, medium_seconds, rho):
             if beta is not None:
-                total = total + beta * density * jnp.maximum(psi + 3.0 * g1 * along, 0.0)
+                total = total + beta * density * jnp.maximum(psi + 3.0 * g1 * along + 7.5 * chi2 * quadratic, 0.0)
     return total
 
 
@@ -416,26 +437,38 @@ class SkyAverage(eqx.Module):
         return h, mu, up, horizontal
 
     def moments(self, position):
-        """(Ψ (c,), J (3, c)) at a world position."""
-        psi, first = 0.0, 0.0
+        """(Ψ (c,), J (3, c), Q (3, 3, c)) at a world position."""
+        psi, first, second = 0.0, 0.0, 0.0
         for to_light, irradiance in zip(self.to_lights, self.irradiances):
             h, mu, up, horizontal = self._local(position, to_light)
+            across = jnp.cross(up, horizontal)
             entry = self.lut.lookup(h, mu)
             psi = psi + irradiance * entry[0]
             first = first + irradiance * (horizontal[:, None] * entry[1] + up[:, None] * entry[2])
-        return psi, first
+            hh = horizontal[:, None] * horizontal[None, :]
+            aa = across[:, None] * across[None, :]
+            uu = up[:, None] * up[None, :]
+            hu = horizontal[:, None] * up[None, :] + up[:, None] * horizontal[None, :]
+            second = second + irradiance * (hh[..., None] * entry[3] + aa[..., None] * entry[4]
+                                            - uu[..., None] * (entry[3] + entry[4]) + hu[..., None] * entry[5])
+        return psi, first, second
 
     def radiance(self, position, direction):
-        """The sky's radiance arriving from unit `direction` to first order: max(Ψ + 3 J·ω, 0) (c,)."""
-        psi, first = self.moments(position)
-        return jnp.maximum(psi + 3.0 * jnp.sum(direction[:, None] * first, axis=0), 0.0)
+        """The sky's radiance arriving from unit `direction` to second order: max(Ψ + 3 J·ω + (15/2) ω·Qω, 0)
+        (c,)."""
+        psi, first, second = self.moments(position)
+        quadratic = jnp.einsum("i,j,ijc->c", direction, direction, second)
+        return jnp.maximum(psi + 3.0 * jnp.sum(direction[:, None] * first, axis=0) + 7.5 * quadratic, 0.0)
 
     def irradiance(self, position, normal):
         r"""The sky's irradiance (c,) on a surface of unit `normal`: that radiance over the hemisphere the
-        normal faces, $\int_{\boldsymbol\omega\cdot\mathbf n > 0}(\Psi + 3\mathbf J\cdot\boldsymbol\omega)
-        (\boldsymbol\omega\cdot\mathbf n)\,d\omega = \pi\Psi + 2\pi\,\mathbf n\cdot\mathbf J$ (clamped at 0)."""
-        psi, first = self.moments(position)
-        return jnp.maximum(jnp.pi * psi + 2.0 * jnp.pi * jnp.sum(normal[:, None] * first, axis=0), 0.0)
+        normal faces, $\int_{\boldsymbol\omega\cdot\mathbf n > 0}(\Psi + 3\mathbf J\cdot\boldsymbol\omega +
+        \frac{15}{2}\boldsymbol\omega\cdot Q\boldsymbol\omega)(\boldsymbol\omega\cdot\mathbf n)\,d\omega = \pi\Psi +
+        2\pi\,\mathbf n\cdot\mathbf J + \frac{15\pi}{8}\mathbf n\cdot Q\mathbf n$ (Q traceless; clamped at 0)."""
+        psi, first, second = self.moments(position)
+        quadratic = jnp.einsum("i,j,ijc->c", normal, normal, second)
+        return jnp.maximum(jnp.pi * psi + 2.0 * jnp.pi * jnp.sum(normal[:, None] * first, axis=0)
+                           + 15.0 * jnp.pi / 8.0 * quadratic, 0.0)
 
 
 class AltitudeSource(MultipleSource):
@@ -444,12 +477,13 @@ class AltitudeSource(MultipleSource):
     sky: SkyAverage
     betas: tuple  # per layered medium, per component: β (c,) or None
     cosines: tuple  # alike: the phases' mean cosines g₁
+    seconds: tuple  # alike: their second moments χ₂
     media_indices: tuple = eqx.field(static=True)
 
     def source(self, position, direction, densities):
-        psi, first = self.sky.moments(position)
+        psi, first, second = self.sky.moments(position)
         return in_scattered(self.betas, self.cosines, [densities[i] for i in self.media_indices], psi, first,
-                            direction)
+                            direction, second, self.seconds)
 
     def ground_irradiance(self, position, normal):
         # The ground under the layered media is lit by their sky as well as by the lights (Bruneton's and
@@ -466,6 +500,10 @@ def component_betas(medium):
 
 def component_cosines(medium):
     return tuple(0.0 if phase is None else mean_cosine(phase) for _, _, phase in medium.components())
+
+
+def component_seconds(medium):
+    return tuple(0.0 if phase is None else phase.second_moment() for _, _, phase in medium.components())
 
 
 def build_sky_average(scene, media, options) -> tuple[SkyAverage | None, tuple]:
@@ -534,7 +572,7 @@ class VoxelSource(MultipleSource):
     def source(self, position, direction, densities):
         moments = self.lut.lookup(position)
         return in_scattered((self.betas,), (self.cosines,), (densities[self.medium_index],), moments[0],
-                            moments[1:], direction)
+                            moments[1:4], direction)
 
 
 def build_voxel_lut(fog, media, lights, grid: int, directions: int, sky: SkyAverage | None,
@@ -554,7 +592,7 @@ def build_voxel_lut(fog, media, lights, grid: int, directions: int, sky: SkyAver
                                 None if sky is None else background, series)
 
     table = jax.lax.map(entry, centres, batch_size=LUT_BATCH)
-    return VoxelLUT(box_min=fog.box_min, box_max=fog.box_max, table=table.reshape(grid, grid, grid, 4, -1))
+    return VoxelLUT(box_min=fog.box_min, box_max=fog.box_max, table=table.reshape(grid, grid, grid, 10, -1)[..., :4, :])
 
 
 # ------------------------------------------------------------------------------------------------- build
@@ -576,7 +614,8 @@ def build(scene, media, options) -> tuple[SkyAverage | None, list]:
     sky, indices = build_sky_average(scene, media, options)
     if sky is not None:
         sources.append(AltitudeSource(sky=sky, betas=tuple(component_betas(media[i]) for i in indices),
-                                      cosines=tuple(component_cosines(media[i]) for i in indices), media_indices=indices))
+                                      cosines=tuple(component_cosines(media[i]) for i in indices),
+                                      seconds=tuple(component_seconds(media[i]) for i in indices), media_indices=indices))
     if options.method == "lut":
         for index, medium in enumerate(media):
             if medium.is_bounded and medium_orders(options, index) != 1:

@@ -32,6 +32,7 @@ from scatter_jax.multiple._lut import (
     VoxelLUT,
     component_betas,
     component_cosines,
+    component_seconds,
     fibonacci_sphere,
     in_scattered,
     voxel_centres,
@@ -65,12 +66,13 @@ class SkylightSource(MultipleSource):
     shadow: VoxelLUT
     betas: tuple
     cosines: tuple
+    seconds: tuple
     medium_index: int = eqx.field(static=True)
 
     def source(self, position, direction, densities):
-        psi, first = self.sky.moments(position)
+        psi, first, second = self.sky.moments(position)
         scattered = in_scattered((self.betas,), (self.cosines,), (densities[self.medium_index],), psi, first,
-                                 direction)
+                                 direction, second, (self.seconds,))
         return scattered * self.shadow.lookup(position)
 
 
@@ -79,5 +81,6 @@ def build(scene, media, options, sky: SkyAverage | None) -> list:
     if sky is None:
         return []
     return [SkylightSource(sky=sky, shadow=mean_box_transmittance(medium, table_grid(options), options.directions),
-                           betas=component_betas(medium), cosines=component_cosines(medium), medium_index=index)
+                           betas=component_betas(medium), cosines=component_cosines(medium),
+                           seconds=component_seconds(medium), medium_index=index)
             for index, medium in enumerate(media) if medium.is_bounded]
