@@ -726,7 +726,8 @@ def report(names=None, fresh=False, only=None, again=()):
         same = (old and old.get("document") == _canonical(scene["document"])
                 and old["reference"] == str(reference["source"])
                 and old["reference_noise"] == float(reference["noise"]) and ("mitsuba" in old) == mitsuba
-                and old.get("supersample", SUPERSAMPLE) == evaluation_supersample(reference))
+                and old.get("supersample", SUPERSAMPLE) == evaluation_supersample(reference)
+                and old.get("light_pixels_excluded", 0) == int(np.sum(~light_pixel_mask(scene["document"]))))
         if not (fresh or scene["name"] in again) and same:
             row = old  # evaluated before against this very reference (--fresh renders again)
         else:

@@ -972,7 +972,9 @@ def _convolution_operator(voxels, sigma_s, sigma_t, extinction, p_k, chi_k, sten
     for kind in np.unique(classes):
         members = np.flatnonzero(classes == kind)
         part = kernel[members[0]:members[-1] + 1]
-        for axis, frequencies in enumerate((size, size, n + 1)):  # the last axis as rfftn has it
+        # Frequencies 0..n along every axis: along x and y the rest mirror them (below); the last axis as
+        # rfftn has it.
+        for axis, frequencies in enumerate((n + 1, n + 1, n + 1)):
             transform = jnp.asarray(_mirror_transform(n, frequencies, size, odd=bool(odd_axes[members[0], axis])),
                                     dtype)
             part = jnp.moveaxis(jnp.moveaxis(part, 2 + axis, -1) @ transform.T, -1, 2 + axis)
@@ -989,7 +991,15 @@ def _convolution_operator(voxels, sigma_s, sigma_t, extinction, p_k, chi_k, sten
     odd_rows = np.arange(size_k) >= even
     sign = np.where(np.sum(odd_axes, axis=-1) >= 2, -1.0, 1.0)[pair_index] * \
         np.where(odd_rows[:, None] & odd_rows[None, :], -1.0, 1.0)
-    matrix = jnp.moveaxis(spectrum, 0, -1)[..., pair_index] * jnp.asarray(sign, dtype)  # (c, 2n, 2n, n+1, K, K)
+    matrix = jnp.moveaxis(spectrum, 0, -1)[..., pair_index] * jnp.asarray(sign, dtype)  # (c, n+1, n+1, n+1, K, K)
+    # The frequencies n + 1..2n − 1 along x and y mirror n − 1..1: a kernel even in an axis has the same
+    # transform there, an odd one its negative, so the matrix is the mirrored one with the pairs odd in that
+    # axis negated, P M P with P = diag(the basis's parities along the axis). Tabulating half of each axis
+    # and mirroring is 3.5× less work than transforming to every frequency.
+    for axis in (0, 1):
+        flip = jnp.asarray(np.outer(parity[:, axis], parity[:, axis]), dtype)
+        mirrored = jnp.flip(jax.lax.slice_in_dim(matrix, 1, n, axis=1 + axis), axis=1 + axis) * flip
+        matrix = jnp.concatenate([matrix, mirrored], axis=1 + axis)  # → (c, 2n, 2n, n+1, K, K)
     inverse = np.argsort(order)
 
     def apply(s):
