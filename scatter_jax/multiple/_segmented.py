@@ -155,8 +155,10 @@ ESCAPE_COLUMN_POINTS = 8
 # alone. A homogeneous box applies that operator by FFTs, at any grid.
 DENSE_TAIL_VOXELS = 1000
 # Conjugate-gradient iterations of that sum (`_conjugate_gradients`): the system's condition number is below
-# (1 + r)/(1 − r), r the largest fraction a voxel scatters again (≤ 0.97 in the albedo-1 boxes of τ 20).
-TAIL_CG_ITERATIONS = 32
+# (1 + r)/(1 − r), r the largest fraction a voxel scatters again (≤ 0.97 in the albedo-1 boxes of τ 20), but
+# the right side is smooth: on the campaign's albedo-1 stress boxes (τ 12–20) the images at 12 iterations are
+# within 4e-7 of those at 64 (1.2e-5 at 8); 32 cost 0.07 s more of a 16³ build.
+TAIL_CG_ITERATIONS = 12
 # Points per axis (midpoints of equal sub-cells) over which a bounded medium's order 1 is averaged in each voxel
 # (`_light_order_one`). The centre alone (1) left voxels a mean free path wide or more dark, since e^{−τ} is
 # convex: an albedo-1 box of τ 20 on 8³ voxels was 0.63 of the path tracer seen from outside, 0.55 from its
@@ -1091,7 +1093,10 @@ def build_medium(index, medium, media, scene, options, orders, lights=None) -> S
         (-1,) + total.shape[1:])
     fine_total = fine_total * (1.0 - forward)
     radiance = jnp.sum(angular_basis(toward_camera)[:, :, None] * fine_total, axis=1) * view_gain
+    # A phase without a forward peak (Rayleigh, isotropic: its type says so, whatever the numbers) has f = 0,
+    # so T' = T and both factors vanish: they are not computed.
     forward_factors = [_forward_peak_factor(fine, view_gain, media, light, medium, forward_beta, forward)
+                       if phase.peaked else jnp.zeros((fine.shape[0], 2, beta.shape[0]), dtype)
                        for light in lights]
     table = jnp.concatenate([radiance[:, None, :]] + forward_factors, axis=1)
     lobe = peak_lobe(phase, dtype)
