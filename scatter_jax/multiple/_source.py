@@ -35,10 +35,9 @@ class MultipleOptions:
 
     Defaults: the segmented method on a 16³ grid (a box; 8³ for a grid fog) gathering from all voxels, orders resolved to a tolerance
     of 3%, with the geometric tail. Measured on the validation campaign's 32 drawn scenes
-    (docs/multiple_validation.md): median 2.0%, 90th percentile 7.7%, worst 28% relative RMSE against the path
-    tracer, Mitsuba and DISORT; the forward-peaked boxes seen toward the light (HG ≥ 0.8: 15.5%) and thick flat
-    slabs (box08, τ 18 across its long sides: 28%) are the failures, and loading warns beyond the range
-    (`multiple_segmented.range_warnings`).
+    (docs/multiple_validation.md): median 1.6%, 90th percentile 4.6%, worst 27% relative RMSE against the path
+    tracer, Mitsuba and DISORT; the forward-peaked boxes (a CS 0.83 slab: 27%; HG ≥ 0.8 seen toward the light:
+    14–16%) are the failures, and loading warns beyond the range (`multiple_segmented.range_warnings`).
     """
 
     method: str = "segmented"
