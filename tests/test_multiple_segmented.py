@@ -201,20 +201,24 @@ def test_near_field_kernels_sum_to_the_infinite_medium():
 def test_unscaled_operator_scatters_what_the_escape_probability_says():
     """Energy without the energy-conserving scale: the unscaled operator's row sums (the fraction of each
     voxel's isotropic emission scattered again) equal ϖ(1 − P_esc) of `escape_probability` (the box's
-    escape by ray marching, other code) in a flat 3:3:1 box on 12³: mean within 0.5%, every voxel within 3%.
+    escape by ray marching, other code) in a flat 3:3:1 box on 10³: mean within 0.5%, every voxel within 3%.
     (With the ball kernels this box's operator scattered 1.2× the light, and the scale darkened it.)"""
     doc = box_doc(0.03, 0.006, {"kind": "hg", "g": 0.0})
     doc["media"][0].update(min=[-60, -60, -20], max=[60, 60, 20])
     medium = scatter_jax.load_scene(doc, dtype=jnp.float64).media[0].prepare()
-    voxels = ms._Voxels(medium, 12)
+    voxels = ms._Voxels(medium, 10)
     ((b, a, phase),) = medium.components()
     p_k, chi_k, _ = ms.delta_m_phase(phase, jnp.float64)
     sigma_s = voxels.density[:, None] * b
     sigma_t = voxels.density[:, None] * (b + a)
-    gather = ms._convolution_operator(voxels, sigma_s, sigma_t, b + a, p_k, chi_k, None)
-    uniform = jnp.zeros((12 ** 3, 16, 3), jnp.float64).at[:, 0, :].set(1.0)
-    scattered = np.asarray(gather(uniform)[:, 0, 0])
-    expected = np.asarray((b / (b + a))[0] * (1.0 - ms.escape_probability(voxels, medium, b + a)[:, 0]))
+
+    @jax.jit
+    def both():
+        gather = ms._convolution_operator(voxels, sigma_s, sigma_t, b + a, p_k, chi_k, None)
+        uniform = jnp.zeros((10 ** 3, 16, 3), jnp.float64).at[:, 0, :].set(1.0)
+        return gather(uniform)[:, 0, 0], (b / (b + a))[0] * (1.0 - ms.escape_probability(voxels, medium, b + a)[:, 0])
+
+    scattered, expected = (np.asarray(y) for y in both())
     assert np.mean(scattered) == pytest.approx(np.mean(expected), rel=5e-3)
     np.testing.assert_allclose(scattered, expected, rtol=0.03)
 

@@ -44,15 +44,13 @@ START_FACTOR, START_G, RANGE_FACTOR, MAX_STEPS = 0.3, 0.1, 10.0, 50  # as benchm
 
 # case: (β bound (relative), g bound (absolute), what the study measured)
 CASES = {
-    # Mitsuba box fog: measured β +0.7%, g −0.006 (17 LM steps): inside the bounds, asserted at them.
+    # Mitsuba box fog: measured β +0.6%, g −0.005 (21 LM steps, 2026-12-24): inside the bounds,
+    # asserted at them.
     "fog_hg": (0.03, 0.02),
-    # DISORT sky, the sun at 30° over a ground of albedo 0.3: measured β +4.6%, g −0.006 (8 steps) since the
-    # altitude table's series counts the ground and the sky lights it (β +16.3%, g −0.042 before either;
-    # +3.4% with the first alone). β still MISSES the 3%; asserted just above what was measured, so
-    # that a change that makes the recovery worse fails. At the true β, g the render is 2.6% (relative RMSE)
-    # from DISORT, the sky near the horizon still a few per cent dark (benchmarks/multiple_validation.py),
-    # and Mie β, g are the only free numbers to absorb it. Tighten to (0.03, 0.02) once the method holds here.
-    "sky_sun30_ground03": (0.05, 0.02),
+    # DISORT sky, the sun at 30° over a ground of albedo 0.3: measured β −2.8%, g +0.013 (7 steps, 2026-12-24)
+    # since the altitude table keeps the sky's second moment (+4.6%, −0.006 before; +16.3%, −0.042 before the
+    # ground terms): inside the bounds, asserted at them.
+    "sky_sun30_ground03": (0.03, 0.02),
 }
 
 
