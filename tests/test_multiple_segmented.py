@@ -175,7 +175,7 @@ def test_near_field_kernels_match_a_six_dimensional_quadrature():
     kernels = np.asarray(ms.near_field_kernels(jnp.asarray(spacing), jnp.asarray([sigma])))[..., 0]
     offsets = [tuple(o) for o in ms._near_field_offsets()]
     for offset in ((0, 0, 2), (0, 2, 3), (2, 1, 0), (3, 3, 3), (1, 0, 3)):
-        reference = _six_dimensional_kernel(offset, spacing, sigma, nodes=10)
+        reference = _six_dimensional_kernel(offset, spacing, sigma, nodes=8)
         exact = kernels[offsets.index(offset)]
         assert np.max(np.abs(exact - reference)) < 1.5e-3 * reference[0, 0], offset
 
