@@ -24,11 +24,10 @@ demo: $(VENV)/.installed-base
 	$(BIN)/scatter-render data/scenes/default.json -o out/demo.exr --png out/demo.png
 
 # The fast suite plus the slow tests CI keeps (those marked `slow and ci`), one worker per core
-# (pytest-xdist): most of a test's time is XLA compiling, which runs on one thread. Work stealing, so that a
-# worker that runs out of tests takes the other's instead of idling while the long ones finish.
+# (pytest-xdist): most of a test's time is XLA compiling, which runs on one thread.
 test: $(VENV)/.installed-test
 	$(BIN)/ruff check .
-	$(BIN)/python -m pytest -q -n auto --dist worksteal -m "not slow or ci" --durations=25
+	$(BIN)/python -m pytest -q -n auto -m "not slow or ci" --durations=25
 
 test-all: $(VENV)/.installed-test
 	$(BIN)/python -m pytest -q -n auto

@@ -459,6 +459,9 @@ def test_matches_path_tracer(name):
     assert error <= ACCURACY
 
 
+# `slow` (make test-all), 21 s: the suite's ten minutes; the stress tests' energy bound and orders' ratio
+# (tests/test_multiple_stress.py) hold the same property at the operator.
+@pytest.mark.slow
 def test_energy_orders_increase_monotonically():
     """Albedo 1: each order adds light (the image grows with the orders), each less than the one before, and
     their sum stays below the path tracer's all-orders image mean (nothing is created)."""
@@ -529,6 +532,9 @@ def test_no_recompilation_across_beta_g_rho():
     assert not np.allclose(images[0], images[1])
 
 
+# `slow` (make test-all), 21 s: the suite's ten minutes; `test_convolution_equals_pair_gather` (the operators, to
+# 1e-9) and `test_region_equals_a_box_fog_over_the_same_box` (a render through the pair gather) remain.
+@pytest.mark.slow
 def test_grid_fog_of_constant_density_equals_box_fog():
     """A grid fog of ones takes the pair-gather path (heterogeneous media) with its column averaging; with a
     constant grid both must give the box fog's (FFT) multiple scattering."""
