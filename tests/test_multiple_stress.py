@@ -159,8 +159,9 @@ def test_isotropic_tail_by_ffts_equals_the_dense_operator():
         @jax.jit
         def both(x):
             sigma_t = voxels.density[:, None] * extinction[None, c:c + 1]
-            own = ms._own_kernel(voxels, sigma_t, sigma_t[0, 0])[:, 0, 0, :].T / (4.0 * np.pi)
-            dense = ms._dense_symmetric(voxels, extinction[c:c + 1], stencil, sigma_t[0, 0])(x) + own * x
+            near = ms.near_field_kernels(voxels.spacing, sigma_t[0, :1])[..., 0]
+            own = ms._own_kernel(voxels, sigma_t, sigma_t[0, 0], near[0])[:, 0, 0, :].T / (4.0 * np.pi)
+            dense = ms._dense_symmetric(voxels, extinction[c:c + 1], stencil, sigma_t[0, 0], near)(x) + own * x
             return dense, ms._convolved_symmetric(voxels, extinction[c:c + 1], stencil)(x)
 
         dense, convolved = (np.asarray(y) for y in both(x[c:c + 1]))

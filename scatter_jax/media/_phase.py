@@ -16,6 +16,7 @@ import math
 from typing import ClassVar
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
@@ -77,8 +78,11 @@ class Phase(eqx.Module):
         """χ₂ = ∫ p P₂(cosθ) dω (the second normalised Legendre moment; dimensionless): by default
         `SECOND_MOMENT_NODES` Gauss–Legendre nodes in cos θ (traced in the phase's parameters)."""
         x, w = np.polynomial.legendre.leggauss(SECOND_MOMENT_NODES)
-        mu = jnp.asarray(x, jnp.result_type(float))
-        return 2.0 * math.pi * jnp.sum(jnp.asarray(w) * self(mu) * 0.5 * (3.0 * mu * mu - 1.0))
+        # The parameters' dtype (a float32 phase stays float32 where 64-bit types are on).
+        leaves = jax.tree_util.tree_leaves(self)
+        dtype = jnp.result_type(*leaves) if leaves else jnp.result_type(float)
+        mu = jnp.asarray(x, dtype)
+        return 2.0 * math.pi * jnp.sum(jnp.asarray(w, dtype) * self(mu) * 0.5 * (3.0 * mu * mu - 1.0))
 
 
 class IsotropicPhase(Phase):

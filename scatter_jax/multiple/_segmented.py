@@ -783,39 +783,53 @@ def _light_order_one(voxels, media, light, p_k, medium, forward_beta):
     return jnp.mean(coefficients, axis=1)
 
 
-def _offset_tables(voxels, sigma_bar):
-    """For every offset (2·grid − 1)³ of the grid (receiver − source): the normalised direction products
-    (…, K, K) and the kernel's size (…,) (m) that `_pair_terms` multiplies by the pair's own transmittance: the
-    ball kernel's (`direction_products`, `ball_kernel`), and on the near offsets the exact kernel's
-    (`near_field_kernels`) at the medium's mean extinction `sigma_bar` (m⁻¹, a scalar) over its transmittance
-    at the centres' distance, so that a homogeneous medium gets the exact kernel."""
-    n = voxels.grid
-    r = np.arange(-(n - 1), n)
-    offsets = np.stack(np.meshgrid(r, r, r, indexing="ij"), axis=-1)
-    dtype = voxels.spacing.dtype
-    products = direction_products(jnp.asarray(offsets, dtype), voxels.spacing)
-    displacement = jnp.asarray(offsets, dtype) * voxels.spacing
-    distance = jnp.sqrt(jnp.sum(displacement * displacement, axis=-1))
-    size = ball_kernel(jnp.where(distance > 0, distance, 1.0), voxels.radius)
+def _near_field_rows(offsets, n, allowed=None):
+    """For signed offsets (..., 3) (cells) on a grid of n per axis: the mask of those whose kernel is a near one
+    (every |o_a| ≤ `NEAR_FIELD_CELLS`, within the grid; and `allowed` where given) and their rows in
+    `_near_field_offsets` (the octant's, by |o|), static."""
     magnitude = np.abs(offsets)
     close = np.all(magnitude <= min(NEAR_FIELD_CELLS, n - 1), axis=-1)
+    if allowed is not None:
+        close &= allowed
     side = NEAR_FIELD_CELLS + 1
-    rows = ((magnitude[..., 0] * side + magnitude[..., 1]) * side + magnitude[..., 2])[close]
-    exact = near_field_kernels(voxels.spacing, jnp.reshape(sigma_bar, (1,)))[rows, :, :, 0]  # (close, K, K)
-    exact_size = exact[:, 0, 0]
-    signs = np.sign(offsets[close])  # the octant's kernel mirrored: B_kB_k' takes the parities' signs
-    parity = _axis_parities()
-    flip = np.prod(np.where(signs[:, None, :] < 0, parity[None, :, :], 1), axis=-1)  # (close, K)
-    exact_products = exact / exact_size[:, None, None] * (flip[:, :, None] * flip[:, None, :])
-    products = products.at[close].set(exact_products)
-    size = size.at[close].set(exact_size * jnp.exp(sigma_bar * distance[close]))
-    return products, size
+    return close, ((magnitude[..., 0] * side + magnitude[..., 1]) * side + magnitude[..., 2])[close]
+
+
+def _grid_offsets(n):
+    """Every offset (2n − 1)³ of an n³ grid (receiver − source, cells): (2n − 1, 2n − 1, 2n − 1, 3)."""
+    r = np.arange(-(n - 1), n)
+    return np.stack(np.meshgrid(r, r, r, indexing="ij"), axis=-1)
+
+
+def _offset_products(voxels, near):
+    """The normalised direction products (…, K, K) on every offset of the grid (`_grid_offsets`): the source
+    cube's (`direction_products`), and on the near offsets the exact kernels' `near` ((O, K, K), one
+    extinction) normalised, mirrored from the octant (B_kB_k' takes the parities' signs)."""
+    offsets = _grid_offsets(voxels.grid)
+    products = direction_products(jnp.asarray(offsets, voxels.spacing.dtype), voxels.spacing)
+    close, rows = _near_field_rows(offsets, voxels.grid)
+    exact = near[rows]
+    flip = np.prod(np.where(np.sign(offsets[close])[:, None, :] < 0, _axis_parities()[None, :, :], 1), axis=-1)
+    return products.at[close].set(exact / exact[:, :1, :1] * (flip[:, :, None] * flip[:, None, :]))
+
+
+def _offset_sizes(voxels, sigma_bar, near):
+    """The kernel's size (…,) (m) on every offset of the grid that `_pair_terms` multiplies by the pair's own
+    transmittance: the ball kernel's, and on the near offsets the exact kernel's `near` (at the medium's mean
+    extinction `sigma_bar`, m⁻¹, a scalar) over its transmittance at the centres' distance, so that a
+    homogeneous medium gets the exact kernel."""
+    offsets = _grid_offsets(voxels.grid)
+    displacement = jnp.asarray(offsets, voxels.spacing.dtype) * voxels.spacing
+    distance = jnp.sqrt(jnp.sum(displacement * displacement, axis=-1))
+    size = ball_kernel(jnp.where(distance > 0, distance, 1.0), voxels.radius)
+    close, rows = _near_field_rows(offsets, voxels.grid)
+    return size.at[close].set(near[rows, 0, 0] * jnp.exp(sigma_bar * distance[close]))
 
 
 def _pair_terms(voxels, extinction, sigma_s, tables, stencil, receivers):
     """For a block of receivers (B,), the gather's geometry toward its sources (all voxels, or the stencil's):
     `(sources (B, S) or None, direction products (B, S, K, K), weights σ_s(j) T_ij K_ij (B, S, c))`
-    (`_offset_tables`); the receiver itself gets weight 0."""
+    (`tables`: `_offset_products`, `_offset_sizes`); the receiver itself gets weight 0."""
     products, sizes = tables
     centres = voxels.centres
     n = centres.shape[0]
@@ -842,11 +856,10 @@ def _pair_terms(voxels, extinction, sigma_s, tables, stencil, receivers):
     return sources, pair_products, sigma_s[source_index] * transmittance * kernel[..., None]
 
 
-def _own_kernel(voxels, sigma_t, sigma_bar):
-    r"""A voxel's own kernel (N, K, K, c) (m) in a grid fog: the exact one of the cube (`near_field_kernels`)
+def _own_kernel(voxels, sigma_t, sigma_bar, exact):
+    r"""A voxel's own kernel (N, K, K, c) (m) in a grid fog: `exact`, the cube's (K, K) (`near_field_kernels`)
     at the mean extinction `sigma_bar`, times the ball's own kernel at the voxel's extinction over the ball's at
     the mean, $(1 - e^{-\sigma_t a})/\sigma_t$ (the extinction's effect within the voxel)."""
-    exact = near_field_kernels(voxels.spacing, jnp.reshape(sigma_bar, (1,)))[0, :, :, 0]  # (K, K)
     ball = voxels.radius * segment_mean_transmittance(sigma_t * voxels.radius)  # (N, c)
     ratio = ball / (voxels.radius * segment_mean_transmittance(sigma_bar * voxels.radius))
     return exact[None, :, :, None] * ratio[:, None, None, :]
@@ -872,8 +885,9 @@ def _gather_operator(voxels, sigma_s, sigma_t, extinction, p_k, chi_k, stencil):
         block -= 1
     blocks = jnp.arange(n, dtype=jnp.int32).reshape(n // block, block)
     sigma_bar = jnp.mean(sigma_t)
-    own = _own_kernel(voxels, sigma_t, sigma_bar) * sigma_s[:, None, None, :]  # (N, K, K, c)
-    tables = _offset_tables(voxels, sigma_bar)
+    near = near_field_kernels(voxels.spacing, jnp.reshape(sigma_bar, (1,)))[..., 0]  # (O, K, K)
+    own = _own_kernel(voxels, sigma_t, sigma_bar, near[0]) * sigma_s[:, None, None, :]  # (N, K, K, c)
+    tables = (_offset_products(voxels, near), _offset_sizes(voxels, sigma_bar, near))
 
     def own_term(s):
         return jnp.einsum("nkmc,nmc->nkc", own, s)
@@ -1298,8 +1312,9 @@ def _isotropic_tail(voxels, medium, scaled_beta, absorption, chi_k, stencil):
     # (σ_t a) on the diagonal), d (N, c) the sources' σ_s times the energy-conserving scale.
     if voxels.heterogeneous:
         sigma_bar = jnp.mean(sigma_t)
-        own = _own_kernel(voxels, sigma_t, sigma_bar)[:, 0, 0, :].T / (4.0 * math.pi)  # (c, N)
-        off_diagonal = _dense_symmetric(voxels, extinction, stencil, sigma_bar)
+        near = near_field_kernels(voxels.spacing, jnp.reshape(sigma_bar, (1,)))[..., 0]  # (O, K, K)
+        own = _own_kernel(voxels, sigma_t, sigma_bar, near[0])[:, 0, 0, :].T / (4.0 * math.pi)  # (c, N)
+        off_diagonal = _dense_symmetric(voxels, extinction, stencil, sigma_bar, near)
     else:
         own = 0.0  # in the convolution's own kernel (`near_field_kernels`)
         off_diagonal = _convolved_symmetric(voxels, extinction, stencil)
@@ -1325,10 +1340,10 @@ def _isotropic_tail(voxels, medium, scaled_beta, absorption, chi_k, stencil):
     return propagate
 
 
-def _dense_symmetric(voxels, extinction, stencil, sigma_bar):
+def _dense_symmetric(voxels, extinction, stencil, sigma_bar, near):
     """x ↦ S x (c, N) → (c, N) off the diagonal of `_isotropic_tail`'s S, S_ij = p₀ T_ij K_ij, as a dense
-    matrix per channel (the pairs' columns through a grid fog's densities; the kernels' sizes those of
-    `_offset_tables` at the mean extinction `sigma_bar`)."""
+    matrix per channel (the pairs' columns through a grid fog's densities; the kernels' sizes `_offset_sizes`'
+    with the near kernels `near` (O, K, K) at the mean extinction `sigma_bar`)."""
     n = voxels.centres.shape[0]
     centres = voxels.centres
     offset = centres[:, None, :] - centres[None, :, :]
@@ -1346,7 +1361,7 @@ def _dense_symmetric(voxels, extinction, stencil, sigma_bar):
         column = jax.vmap(lambda i, d: voxels.columns(i, sources, d))(receivers, distance_safe)
     else:
         column = voxels.density[0] * distance_safe
-    _, sizes = _offset_tables(voxels, sigma_bar)
+    sizes = _offset_sizes(voxels, sigma_bar, near)
     grid = voxels.grid
     side = 2 * grid - 1
     offset_cells = cells[:, None, :] - cells[None, :, :] + (grid - 1)
@@ -1376,16 +1391,11 @@ def _convolved_symmetric(voxels, extinction, stencil):
     kernel = jnp.where(keep, ball_kernel(distance_safe, voxels.radius), 0.0)[..., None] / (4.0 * math.pi) * \
         jnp.exp(-(voxels.density[0] * distance_safe)[..., None] * extinction)  # (2n, 2n, 2n, c)
     # The near offsets' exact kernels, the voxel's own among them (`near_field_kernels`; its l = 0 term).
-    near = _near_field_offsets()
-    magnitude = np.abs(offsets)
-    reach = min(NEAR_FIELD_CELLS, n - 1)
-    close = np.all(magnitude <= reach, axis=-1) & np.all(np.abs(offsets) < n, axis=-1)
+    allowed = None
     if stencil is not None:
-        close &= (np.sum(offsets ** 2, axis=-1) <= np.max(np.sum(np.asarray(stencil) ** 2, axis=-1))) | \
+        allowed = (np.sum(offsets ** 2, axis=-1) <= np.max(np.sum(np.asarray(stencil) ** 2, axis=-1))) | \
             np.all(offsets == 0, axis=-1)
-    side = NEAR_FIELD_CELLS + 1
-    rows = ((magnitude[..., 0] * side + magnitude[..., 1]) * side + magnitude[..., 2])[close]
-    assert np.array_equal(near[rows], magnitude[close])
+    close, rows = _near_field_rows(offsets, n, allowed)
     own_and_near = near_field_kernels(voxels.spacing, voxels.density[0] * extinction)[:, 0, 0, :] / (4.0 * math.pi)
     kernel = kernel.at[close].set(own_and_near[rows])
     # The kernel is even in every axis: its spectrum is real.
